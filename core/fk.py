@@ -1,0 +1,175 @@
+"""Forward kinematics by the product of exponentials, and Jacobians.
+
+``g_st(q) = exp(xi_1^ q_1) ... exp(xi_n^ q_n) g_st(0)`` (Murray-Li-Sastry). Every function
+is batched over the leading axes of ``q: (..., n)``. Twist rows are ordered ``[v; w]``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from core.chain import Chain
+from core.errors import InputError
+from core.se3 import hat
+
+__all__ = [
+    "check_joints",
+    "fk",
+    "jacobian_body",
+    "jacobian_spatial",
+    "joint_products",
+    "link_frames",
+]
+
+Array = NDArray[np.float64]
+
+
+def check_joints(chain: Chain, q: ArrayLike, *, name: str = "q") -> Array:
+    """Validate joint vectors ``(..., n)``: float64, last axis n, all finite.
+
+    Raises:
+        InputError: with the index of the first offending row and its value.
+    """
+    qa = np.asarray(q, dtype=np.float64)
+    if qa.ndim == 0 or qa.shape[-1] != chain.dof:
+        raise InputError(
+            f"{name} must have shape (..., {chain.dof}) for '{chain.name}', got {qa.shape}",
+            field=name,
+            value=list(qa.shape),
+        )
+    bad = ~np.isfinite(qa)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise InputError(
+            f"{name}{list(idx)} is not finite ({qa[idx]})", field=name, index=idx, value=qa[idx]
+        )
+    return qa
+
+
+def joint_products(chain: Chain, q: ArrayLike) -> tuple[Array, Array]:
+    """Accumulated joint motions ``G_i = exp(xi_1 q_1) ... exp(xi_i q_i)``.
+
+    Args:
+        chain: the model.
+        q: joint values ``(..., n)`` in [rad] / [m].
+
+    Returns:
+        ``(R, p)`` with ``R: (..., n+1, 3, 3)`` and ``p: (..., n+1, 3)``; index 0 is the
+        identity and index i the product of the first i joint exponentials.
+    """
+    qa = check_joints(chain, q)
+    batch = qa.shape[:-1]
+    N = int(np.prod(batch, dtype=np.int64))
+    qf = qa.reshape(N, chain.dof)
+    n = chain.dof
+    R_all = np.empty((n + 1, N, 3, 3))
+    p_all = np.empty((n + 1, N, 3))
+    R = np.broadcast_to(np.eye(3), (N, 3, 3)).copy()
+    p = np.zeros((N, 3))
+    R_all[0], p_all[0] = R, p
+    for i, joint in enumerate(chain.joints):
+        th = qf[:, i]
+        if joint.type == "revolute":
+            W = hat(joint.axis)
+            W2 = W @ W
+            s = np.sin(th)[:, None, None]
+            c1 = (1.0 - np.cos(th))[:, None, None]
+            R2 = R.reshape(-1, 3)
+            Rn = R + s * (R2 @ W).reshape(N, 3, 3) + c1 * (R2 @ W2).reshape(N, 3, 3)
+            p = p + ((R - Rn).reshape(-1, 3) @ joint.point).reshape(N, 3)
+            R = Rn
+        else:
+            p = p + (R.reshape(-1, 3) @ joint.axis).reshape(N, 3) * th[:, None]
+        R_all[i + 1], p_all[i + 1] = R, p
+    R_out = np.moveaxis(R_all, 0, 1).reshape(*batch, n + 1, 3, 3)
+    p_out = np.moveaxis(p_all, 0, 1).reshape(*batch, n + 1, 3)
+    return R_out, p_out
+
+
+def _compose(R: Array, p: Array, T: Array) -> Array:
+    out = np.zeros((*R.shape[:-2], 4, 4))
+    out[..., :3, :3] = R @ T[:3, :3]
+    out[..., :3, 3] = np.einsum("...ij,j->...i", R, T[:3, 3]) + p
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def fk(chain: Chain, q: ArrayLike) -> Array:
+    """Tool pose ``T_base_tool`` for joint vectors ``q: (..., n)``; returns ``(..., 4, 4)``.
+
+    Lengths in [m]; the tool frame is ``chain.home`` moved by the joints.
+    """
+    qa = check_joints(chain, q)
+    batch = qa.shape[:-1]
+    N = int(np.prod(batch, dtype=np.int64))
+    qf = qa.reshape(N, chain.dof)
+    R = np.broadcast_to(np.eye(3), (N, 3, 3)).copy()
+    p = np.zeros((N, 3))
+    for i, joint in enumerate(chain.joints):
+        th = qf[:, i]
+        if joint.type == "revolute":
+            W = hat(joint.axis)
+            s = np.sin(th)[:, None, None]
+            c1 = (1.0 - np.cos(th))[:, None, None]
+            R2 = R.reshape(-1, 3)
+            Rn = R + s * (R2 @ W).reshape(N, 3, 3) + c1 * (R2 @ (W @ W)).reshape(N, 3, 3)
+            p += ((R - Rn).reshape(-1, 3) @ joint.point).reshape(N, 3)
+            R = Rn
+        else:
+            p += (R.reshape(-1, 3) @ joint.axis).reshape(N, 3) * th[:, None]
+    H = chain.home
+    out = np.empty((N, 4, 4))
+    out[:, :3, :3] = (R.reshape(-1, 3) @ H[:3, :3]).reshape(N, 3, 3)
+    out[:, :3, 3] = (R.reshape(-1, 3) @ H[:3, 3]).reshape(N, 3) + p
+    out[:, 3, :3] = 0.0
+    out[:, 3, 3] = 1.0
+    return out.reshape(*batch, 4, 4)
+
+
+def link_frames(chain: Chain, q: ArrayLike) -> Array:
+    """Pose of every link frame and of the tool: ``(..., n+1, 4, 4)``.
+
+    Link frame i sits at ``joints[i].point`` with base-frame axes at the reference pose
+    (the frames of the exported URDF); index n is the tool frame.
+    """
+    R, p = joint_products(chain, q)
+    n = chain.dof
+    out = np.zeros((*R.shape[:-3], n + 1, 4, 4))
+    pts = np.stack([j.point for j in chain.joints])
+    out[..., :n, :3, :3] = R[..., 1:, :, :]
+    out[..., :n, :3, 3] = np.einsum("...kij,kj->...ki", R[..., 1:, :, :], pts) + p[..., 1:, :]
+    out[..., :n, 3, 3] = 1.0
+    out[..., n, :, :] = _compose(R[..., n, :, :], p[..., n, :], chain.home)
+    return out
+
+
+def jacobian_spatial(chain: Chain, q: ArrayLike) -> Array:
+    """Spatial Jacobian ``J_s: (..., 6, n)`` with ``(dg g^-1)^vee = J_s dq``, rows [v; w].
+
+    Column i is ``Ad_{G_{i-1}} xi_i``.
+    """
+    R, p = joint_products(chain, q)
+    Rk = R[..., :-1, :, :]
+    pk = p[..., :-1, :]
+    tw = chain.twists
+    w = np.einsum("...kij,kj->...ki", Rk, tw[:, 3:])
+    v = np.einsum("...kij,kj->...ki", Rk, tw[:, :3]) + np.cross(pk, w)
+    return np.concatenate([v, w], axis=-1).swapaxes(-1, -2)
+
+
+def jacobian_body(chain: Chain, q: ArrayLike) -> Array:
+    """Body Jacobian ``J_b: (..., 6, n)`` with ``(g^-1 dg)^vee = J_b dq``, rows [v; w].
+
+    ``J_s = Ad_{g_st} J_b``.
+    """
+    qa = check_joints(chain, q)
+    Js = jacobian_spatial(chain, qa)
+    T = fk(chain, qa)
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    p = T[..., :3, 3]
+    v, w = Js[..., :3, :], Js[..., 3:, :]
+    # Ad^-1 = [[R^T, -R^T p^], [0, R^T]]
+    wb = Rt @ w
+    vb = Rt @ (v - np.cross(p[..., None, :], w.swapaxes(-1, -2)).swapaxes(-1, -2))
+    return np.concatenate([vb, wb], axis=-2)
