@@ -1,0 +1,995 @@
+"""Inverse kinematics with explicit redundancy: the entry point of :mod:`core`.
+
+:func:`solve` takes a chain, a batch of targets and the redundancy choices, and returns one
+:class:`~core.ik_types.IKResult` per target. Chains of the S-R-S template
+(:func:`core.arm.arm_geometry`) get the closed form of spec sections 5-8: body angles
+(trunk beta, shoulder gamma) fixed or chosen by :func:`body_policy`, the elbow angle alpha
+fixed or chosen by a policy inside the exact feasible arcs, and all 8 branches. Other
+chains get numerical IK (:mod:`core.ik_numeric`). Every returned solution is verified by
+forward kinematics and meets every constraint.
+
+Policies (documented choices):
+
+* trunk (beta), when not given: ``atan2(W_y, W_x)`` of the target wrist centre in S, so the
+  shoulder line is orthogonal to the target direction (spec 9.6, the author's
+  ``CalcTrunkAng``), clipped to the trunk limits; if the wrist is out of reach from there,
+  the reachable trunk angle nearest to it (a 1-degree scan of the trunk range).
+* shoulder (gamma), when not given: the centre of the shoulder joint's range (0 for mrobot9,
+  30 deg for justin9).
+* alpha: ``max_margin`` (default) is the centre of the widest arc in which one branch meets
+  every constraint (alpha = 0, elbow down, when a whole circle is free); ``nearest`` the
+  feasible alpha nearest to the seed's alpha; ``preferred`` the feasible alpha nearest to
+  ``preferred_alpha``. A chosen alpha lies at least 1e-7 rad inside its arc.
+* branches: ``best`` returns one solution: the one nearest the seed (L-infinity) when a seed
+  is given, otherwise the one with the largest alpha margin at the chosen alpha; ``all``
+  returns every branch that is feasible at that same alpha, best first.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from core.arm import (
+    ArmGeometry,
+    Circle,
+    alpha_of,
+    arm_fk,
+    arm_geometry,
+    circle,
+    shoulder_frame,
+    solve_arm,
+)
+from core.chain import Chain
+from core.errors import InputError
+from core.ik_types import ALL_BRANCHES, Branch, IKResult, IKSolution, IKStatus, Sector, Targets
+from core.intervals import member, partition, runs, union
+from core.obstacles import Obstacle
+from core.presets import DEFAULT_WRIST_BEND
+from core.redundancy import (
+    AffineArm,
+    ArmBodies,
+    aff_rows,
+    affine_arm,
+    joints_at,
+    limit_candidates,
+    obstacle_boundaries,
+    obstacle_clearance,
+)
+from core.se3 import rotation_angle
+
+__all__ = [
+    "TOLERANCES",
+    "AlphaPolicy",
+    "body_policy",
+    "solve",
+]
+
+AlphaPolicy = Literal["max_margin", "nearest", "preferred"]
+Array = NDArray[np.float64]
+TWO_PI = 2.0 * np.pi
+
+TOLERANCES: dict[str, float] = {
+    "verify_position_m": 1e-9,
+    "verify_orientation_rad": 1e-9,
+    "reach_m": 1e-12,
+    "alpha_inset_rad": 1e-7,
+    "limit_rad": 1e-9,
+    "obstacle_boundary_rad": 1e-11,
+}
+"""Tolerances of the closed-form solver (reported as provenance)."""
+
+OBSTACLE_MARGIN = 0.0
+"""Extra clearance [m] required between arm bodies and obstacles in :func:`solve`."""
+
+
+STATUS_CODES = (IKStatus.OK, IKStatus.UNREACHABLE, IKStatus.INFEASIBLE)
+
+BRANCH_SIGNS = np.array([[b.shoulder, b.elbow, b.wrist] for b in ALL_BRANCHES], dtype=np.int8)
+
+
+@dataclass(frozen=True)
+class ArcSet:
+    """Batched arcs: ``lo, hi (..., R)`` [rad] padded with NaN past ``count (...)``."""
+
+    lo: Array
+    hi: Array
+    count: NDArray[np.int64]
+
+    def take(self, idx: NDArray[np.intp]) -> ArcSet:
+        """Rows ``idx`` (first axis)."""
+        return ArcSet(self.lo[idx], self.hi[idx], self.count[idx])
+
+    def row(self, *idx: int) -> tuple[tuple[float, float], ...]:
+        """The arcs of one row as ``((lo, hi), ...)``."""
+        c = int(self.count[idx])
+        return tuple(zip(self.lo[idx][:c].tolist(), self.hi[idx][:c].tolist(), strict=True))
+
+
+@dataclass(frozen=True)
+class IKBatch:
+    """IK results for N targets as arrays (the fast form of ``list[IKResult]``).
+
+    Attributes:
+        status: ``(N,)`` index into :data:`STATUS_CODES` (0 ok, 1 unreachable, 2 infeasible).
+        message: ``N`` reasons ("" when ok).
+        trunk, shoulder: body angles used ``(N,)`` [rad] (NaN for a chain without them).
+        joints: ``(N, S, n)`` solutions [rad], best first, valid up to ``count``.
+        alpha: ``(N, S)`` [rad] (NaN where undefined).
+        branch: ``(N, S, 3)`` signs (shoulder, elbow, wrist).
+        position_error, orientation_error: ``(N, S)`` FK check [m], [rad].
+        count: ``(N,)`` number of solutions.
+        solution_feasible: each solution's branch feasible arcs ``(N, S, R)``.
+        feasible: union over the branches ``(N, R)``.
+        forbidden: ``(source, arcs (N, R))`` per source; sources with no arc in a row are
+            simply empty there.
+        solver: ``"closed_form"``.
+    """
+
+    status: NDArray[np.int8]
+    message: list[str]
+    trunk: Array
+    shoulder: Array
+    joints: Array
+    alpha: Array
+    branch: NDArray[np.int8]
+    position_error: Array
+    orientation_error: Array
+    count: NDArray[np.int64]
+    solution_feasible: ArcSet
+    feasible: ArcSet
+    forbidden: list[tuple[str, ArcSet]]
+    solver: str = "closed_form"
+
+    def __len__(self) -> int:
+        return int(self.status.shape[0])
+
+    def result(self, i: int) -> IKResult:
+        """The :class:`IKResult` of target i."""
+        sols = []
+        for k in range(int(self.count[i])):
+            b = self.branch[i, k]
+            sols.append(IKSolution(self.joints[i, k].copy(), float(self.alpha[i, k]),
+                                   Branch(int(b[0]), int(b[1]), int(b[2])),
+                                   float(self.position_error[i, k]),
+                                   float(self.orientation_error[i, k]),
+                                   self.solution_feasible.row(i, k)))
+        forb = tuple(Sector(src, lo, hi) for src, arcs in self.forbidden
+                     for lo, hi in arcs.row(i))
+        return IKResult(STATUS_CODES[int(self.status[i])], tuple(sols), self.feasible.row(i),
+                        forb, self.message[i], self.solver, float(self.trunk[i]),
+                        float(self.shoulder[i]))
+
+    def results(self) -> list[IKResult]:
+        """Every target's :class:`IKResult`."""
+        return [self.result(i) for i in range(len(self))]
+
+    def take(self, idx: NDArray[np.intp]) -> IKBatch:
+        """The rows ``idx`` as a new batch."""
+        return IKBatch(
+            self.status[idx], [self.message[i] for i in idx.tolist()], self.trunk[idx],
+            self.shoulder[idx], self.joints[idx], self.alpha[idx], self.branch[idx],
+            self.position_error[idx], self.orientation_error[idx], self.count[idx],
+            self.solution_feasible.take(idx), self.feasible.take(idx),
+            [(src, a.take(idx)) for src, a in self.forbidden], self.solver)
+
+    def replace_rows(self, parts: Sequence[tuple[NDArray[np.intp], IKBatch]]) -> IKBatch:
+        """A copy with the rows ``idx`` of each part replaced by that part's rows."""
+        if not parts:
+            return self
+        out = self
+        for idx, part in parts:
+            out = _replace(out, idx, part)
+        return out
+
+
+def _pad_last(a: Array, size: int, fill: float) -> Array:
+    if a.shape[-1] >= size:
+        return a
+    pad = np.full((*a.shape[:-1], size - a.shape[-1]), fill, dtype=a.dtype)
+    return np.concatenate([a, pad], axis=-1)
+
+
+def _put_arcs(dst: ArcSet, idx: NDArray[np.intp], src: ArcSet) -> ArcSet:
+    R = max(dst.lo.shape[-1], src.lo.shape[-1])
+    lo, hi = _pad_last(dst.lo, R, np.nan).copy(), _pad_last(dst.hi, R, np.nan).copy()
+    lo[idx] = _pad_last(src.lo, R, np.nan)
+    hi[idx] = _pad_last(src.hi, R, np.nan)
+    cnt = dst.count.copy()
+    cnt[idx] = src.count
+    return ArcSet(lo, hi, cnt)
+
+
+def _replace(b: IKBatch, idx: NDArray[np.intp], p: IKBatch) -> IKBatch:
+    S = max(b.joints.shape[1], p.joints.shape[1])
+
+    def put(dst: Array, src: Array, fill: float, axis_len: int = S) -> Array:
+        shape = (dst.shape[0], axis_len, *dst.shape[2:])
+        out = np.full(shape, fill, dtype=dst.dtype)
+        out[:, : dst.shape[1]] = dst
+        out[idx] = fill
+        out[idx, : src.shape[1]] = src
+        return out
+
+    msg = list(b.message)
+    for i, m in zip(idx.tolist(), p.message, strict=True):
+        msg[i] = m
+    status = b.status.copy()
+    status[idx] = p.status
+    trunk, shoulder = b.trunk.copy(), b.shoulder.copy()
+    trunk[idx], shoulder[idx] = p.trunk, p.shoulder
+    count = b.count.copy()
+    count[idx] = p.count
+    sf = _put_arcs(_ArcSet3(b.solution_feasible, S), idx, _ArcSet3(p.solution_feasible, S))
+    forb = dict(b.forbidden)
+    R = max([1] + [a.lo.shape[-1] for _, a in b.forbidden] + [a.lo.shape[-1] for _, a in p.forbidden])
+    keys = list(forb) + [k for k, _ in p.forbidden if k not in forb]
+    new_forb = []
+    pf = dict(p.forbidden)
+    N = len(b)
+    for k in keys:
+        base = forb.get(k, ArcSet(np.full((N, R), np.nan), np.full((N, R), np.nan),
+                                  np.zeros(N, np.int64)))
+        part = pf.get(k, ArcSet(np.full((idx.size, R), np.nan), np.full((idx.size, R), np.nan),
+                                np.zeros(idx.size, np.int64)))
+        new_forb.append((k, _put_arcs(base, idx, part)))
+    return IKBatch(status, msg, trunk, shoulder, put(b.joints, p.joints, np.nan),
+                   put(b.alpha, p.alpha, np.nan), put(b.branch, p.branch, 0),
+                   put(b.position_error, p.position_error, np.nan),
+                   put(b.orientation_error, p.orientation_error, np.nan), count, sf,
+                   _put_arcs(b.feasible, idx, p.feasible), new_forb, b.solver)
+
+
+def _ArcSet3(a: ArcSet, S: int) -> ArcSet:
+    """Pad a per-solution arc set ``(N, S', R)`` to S solutions."""
+    if a.lo.shape[1] >= S:
+        return a
+    N, s0, R = a.lo.shape
+    lo = np.full((N, S, R), np.nan)
+    hi = np.full((N, S, R), np.nan)
+    cnt = np.zeros((N, S), np.int64)
+    lo[:, :s0], hi[:, :s0], cnt[:, :s0] = a.lo, a.hi, a.count
+    return ArcSet(lo, hi, cnt)
+
+
+def _inside(th: Array, lo: Array | float, hi: Array | float, tol: float) -> NDArray[np.bool_]:
+    r = np.zeros(np.shape(th), bool)
+    for k in (0.0, TWO_PI, -TWO_PI):
+        r |= (th + k >= lo - tol) & (th + k <= hi + tol)
+    return r
+
+
+def _fit(th: Array, lo: Array, hi: Array, tol: float) -> Array:
+    """Shift wrapped joint values by 2 pi where that puts them inside their limits."""
+    out = th.copy()
+    for k in (TWO_PI, -TWO_PI):
+        bad = ~((out >= lo - tol) & (out <= hi + tol))
+        good = (th + k >= lo - tol) & (th + k <= hi + tol)
+        out = np.where(bad & good, th + k, out)
+    return out
+
+
+def _lower_side(x: Array, lo: Array | float, hi: Array | float) -> NDArray[np.bool_]:
+    """Whether an out-of-range value is nearer (cyclically) to the lower limit."""
+    return np.mod(lo - x, TWO_PI) <= np.mod(x - hi, TWO_PI)
+
+
+def _obstacle_blocked(roots: Array, start_blocked: NDArray[np.bool_], alpha: Array) -> Array:
+    """Whether alphas ``(N, K)`` are forbidden by an obstacle with sign changes ``roots``."""
+    a = np.mod(alpha + np.pi, TWO_PI) - np.pi
+    crossed = np.sum(roots[:, None, :] <= a[:, :, None], axis=2)
+    return start_blocked[:, None] ^ (crossed % 2 == 1)
+
+
+def body_policy(
+    g: ArmGeometry, chain: Chain, targets: Targets, trunk: Array | None, shoulder: Array | None
+) -> tuple[Array, Array]:
+    """Trunk and shoulder angles ``(N,)`` [rad] for the targets (see the module docstring)."""
+    N = len(targets)
+    if not g.body:
+        return np.zeros(N), np.zeros(N)
+    lim = chain.limits
+    gamma = (
+        np.full(N, 0.5 * (lim[1, 0] + lim[1, 1])) if shoulder is None else shoulder
+    )
+    if trunk is not None:
+        return trunk, gamma
+    wrist = targets.position - g.lh * targets.hand
+    beta = np.clip(np.arctan2(wrist[:, 1], wrist[:, 0]), lim[0, 0], lim[0, 1])
+    R_sh, p_sh = shoulder_frame(g, beta, gamma)
+    d = np.linalg.norm(wrist - p_sh, axis=1)
+    lo, hi = abs(g.lu - g.lf), g.lu + g.lf
+    bad = (d > hi) | (d < lo)
+    if np.any(bad):
+        idx = np.flatnonzero(bad)
+        scan = np.linspace(lim[0, 0], lim[0, 1], max(2, int(np.ceil(np.rad2deg(lim[0, 1] - lim[0, 0]))) + 1))
+        bb = np.broadcast_to(scan, (idx.size, scan.size))
+        gg = np.broadcast_to(gamma[idx, None], bb.shape)
+        _, ps = shoulder_frame(g, bb, gg)
+        ds = np.linalg.norm(wrist[idx, None, :] - ps, axis=2)
+        ok = (ds <= hi) & (ds >= lo)
+        cost = np.where(ok, np.abs(bb - beta[idx, None]), np.inf)
+        k = np.argmin(cost, axis=1)
+        has = np.isfinite(cost[np.arange(idx.size), k])
+        beta[idx[has]] = scan[k[has]]
+    return beta, gamma
+
+
+def _per_target(x: float | ArrayLike | None, N: int, name: str) -> Array | None:
+    if x is None:
+        return None
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim == 0:
+        a = np.full(N, float(a))
+    if a.shape != (N,):
+        raise InputError(f"{name} must be a number or have one value per target ({N}), "
+                         f"got shape {a.shape}", field=name)
+    bad = np.flatnonzero(~np.isfinite(a))
+    if bad.size:
+        raise InputError(f"{name}[{bad[0]}] is not finite", field=name, index=int(bad[0]))
+    return a
+
+
+def _arm_bodies(chain: Chain, g: ArmGeometry) -> ArmBodies:
+    o = g.arm_offset
+    return ArmBodies(chain.links[o + 2].radius, chain.links[o + 3].radius,
+                     chain.links[o + 4].radius)
+
+
+def _check_options(
+    chain: Chain,
+    N: int,
+    *,
+    alpha_policy: str,
+    branches: str,
+    seed: ArrayLike | None,
+    max_joint_step: float | None,
+    wrist_bend: float | None,
+    preferred_alpha: float,
+) -> Array | None:
+    n = chain.dof
+    if alpha_policy not in ("max_margin", "nearest", "preferred"):
+        raise InputError(f"unknown alpha_policy {alpha_policy!r}; valid: max_margin, nearest, "
+                         "preferred", field="alpha_policy", value=alpha_policy)
+    if branches not in ("best", "all"):
+        raise InputError(f"unknown branches {branches!r}; valid: best, all", field="branches",
+                         value=branches)
+    if max_joint_step is not None and not (np.isfinite(max_joint_step) and max_joint_step > 0):
+        raise InputError("max_joint_step must be > 0", field="max_joint_step",
+                         value=max_joint_step)
+    if wrist_bend is not None and not (np.isfinite(wrist_bend) and wrist_bend > 0):
+        raise InputError("wrist_bend must be > 0", field="wrist_bend", value=wrist_bend)
+    if not np.isfinite(preferred_alpha):
+        raise InputError("preferred_alpha must be finite", field="preferred_alpha",
+                         value=preferred_alpha)
+    if seed is None:
+        return None
+    s = np.asarray(seed, dtype=np.float64)
+    if s.shape == (n,):
+        s = np.broadcast_to(s, (N, n))
+    if s.shape != (N, n):
+        raise InputError(f"seed must have shape ({n},) or ({N}, {n}), got {s.shape}",
+                         field="seed", value=list(s.shape))
+    bad = np.argwhere(~np.isfinite(s))
+    if bad.size:
+        raise InputError(f"seed{list(bad[0])} is not finite", field="seed",
+                         index=tuple(int(x) for x in bad[0]))
+    return s
+
+
+def solve(
+    chain: Chain,
+    targets: Targets,
+    *,
+    trunk: float | ArrayLike | None = None,
+    shoulder: float | ArrayLike | None = None,
+    alpha: float | ArrayLike | None = None,
+    alpha_policy: AlphaPolicy = "max_margin",
+    preferred_alpha: float = 0.0,
+    seed: ArrayLike | None = None,
+    max_joint_step: float | None = None,
+    obstacles: Sequence[Obstacle] = (),
+    branches: Literal["best", "all"] = "best",
+    wrist_bend: float | None = DEFAULT_WRIST_BEND,
+    rng: np.random.Generator | None = None,
+) -> list[IKResult]:
+    """Solve IK for a batch of targets; one :class:`IKResult` per target.
+
+    Args:
+        chain: the robot.
+        targets: N tool targets (6-D poses and/or 5-D targets) in the base frame.
+        trunk, shoulder: body angles [rad] (a number, one per target, or None = policy).
+        alpha: elbow redundancy angle [rad] (a number, one per target, or None = policy).
+        alpha_policy: how alpha is chosen when not given.
+        preferred_alpha: target alpha [rad] of the ``preferred`` policy.
+        seed: joint vector ``(n,)`` or ``(N, n)``: solutions are ordered by L-infinity distance
+            to it; it also gives the alpha of the ``nearest`` policy and the joint values
+            used at singularities.
+        max_joint_step: drop solutions farther than this from the seed (L-infinity, [rad]).
+        obstacles: obstacles near the arm; they forbid alpha sectors.
+        branches: ``best`` (one solution) or ``all`` (every valid branch at the alpha).
+        wrist_bend: bound on |th8| [rad] (paper eq. 6), or None for the joint limits only.
+        rng: generator for the restarts of numerical IK.
+
+    Raises:
+        InputError: malformed input (shapes, non-finite numbers, unknown options).
+    """
+    g = arm_geometry(chain)
+    if g is None:
+        N = len(targets)
+        seeds = _check_options(chain, N, alpha_policy=alpha_policy, branches=branches,
+                               seed=seed, max_joint_step=max_joint_step,
+                               wrist_bend=wrist_bend, preferred_alpha=preferred_alpha)
+        if trunk is not None or shoulder is not None or alpha is not None:
+            raise InputError(f"robot '{chain.name}' has no closed form (it is not of the "
+                             "mrobot S-R-S type): trunk, shoulder and alpha cannot be set",
+                             field="alpha" if alpha is not None else "trunk")
+        return _numeric(chain, targets, seeds=seeds, max_step=max_joint_step, rng=rng,
+                        obstacles=obstacles)
+    return solve_batch(chain, targets, trunk=trunk, shoulder=shoulder, alpha=alpha,
+                       alpha_policy=alpha_policy, preferred_alpha=preferred_alpha, seed=seed,
+                       max_joint_step=max_joint_step, obstacles=obstacles, branches=branches,
+                       wrist_bend=wrist_bend).results()
+
+
+def solve_batch(
+    chain: Chain,
+    targets: Targets,
+    *,
+    trunk: float | ArrayLike | None = None,
+    shoulder: float | ArrayLike | None = None,
+    alpha: float | ArrayLike | None = None,
+    alpha_policy: AlphaPolicy = "max_margin",
+    preferred_alpha: float = 0.0,
+    seed: ArrayLike | None = None,
+    max_joint_step: float | None = None,
+    obstacles: Sequence[Obstacle] = (),
+    branches: Literal["best", "all"] = "best",
+    wrist_bend: float | None = DEFAULT_WRIST_BEND,
+) -> IKBatch:
+    """Closed-form IK as arrays (see :func:`solve` for the arguments).
+
+    When the body angles are left to the policy and a target is unreachable or infeasible
+    there, other body angles are tried, nearest to the policy first (a grid of the trunk
+    range and, for the 9-DoF arm, the shoulder range).
+
+    Raises:
+        InputError: malformed input, or a chain without the closed form.
+    """
+    g = arm_geometry(chain)
+    if g is None:
+        raise InputError(f"robot '{chain.name}' is not of the mrobot S-R-S type; use solve()",
+                         field="robot")
+    N = len(targets)
+    seeds = _check_options(chain, N, alpha_policy=alpha_policy, branches=branches, seed=seed,
+                           max_joint_step=max_joint_step, wrist_bend=wrist_bend,
+                           preferred_alpha=preferred_alpha)
+    if alpha_policy == "nearest" and seeds is None and alpha is None:
+        raise InputError("alpha_policy 'nearest' needs a seed", field="seed")
+    tr = _per_target(trunk, N, "trunk")
+    sh = _per_target(shoulder, N, "shoulder")
+    al = _per_target(alpha, N, "alpha")
+    if not g.body and (tr is not None or sh is not None):
+        raise InputError(f"robot '{chain.name}' has no trunk or shoulder joint; omit "
+                         "trunk/shoulder", field="trunk" if tr is not None else "shoulder")
+    opts = _Options(al, alpha_policy, preferred_alpha, seeds, max_joint_step, tuple(obstacles),
+                    branches, wrist_bend)
+    beta, gamma = body_policy(g, chain, targets, tr, sh)
+    batch = _ClosedForm(chain, g, targets, beta, gamma, opts).run()
+    if g.body and (tr is None or sh is None) and N:
+        batch = _retry_body(chain, g, targets, beta, gamma, tr is None, sh is None, opts, batch)
+    return batch
+
+
+@dataclass(frozen=True)
+class _Options:
+    alpha: Array | None
+    policy: str
+    preferred: float
+    seeds: Array | None
+    max_step: float | None
+    obstacles: tuple[Obstacle, ...]
+    branches: str
+    wrist_bend: float | None
+
+    def rows(self, idx: NDArray[np.intp]) -> _Options:
+        return _Options(None if self.alpha is None else self.alpha[idx], self.policy,
+                        self.preferred, None if self.seeds is None else self.seeds[idx],
+                        self.max_step, self.obstacles, self.branches, self.wrist_bend)
+
+
+BODY_RETRIES = 16
+"""How many other (trunk, shoulder) grid points a failed target is tried with."""
+
+
+def _retry_body(
+    chain: Chain,
+    g: ArmGeometry,
+    targets: Targets,
+    beta: Array,
+    gamma: Array,
+    free_trunk: bool,
+    free_shoulder: bool,
+    opts: _Options,
+    batch: IKBatch,
+) -> IKBatch:
+    """Re-solve failed rows with other body angles, nearest to the policy first.
+
+    The grid has 13 trunk angles over the trunk range and 5 shoulder angles over the
+    shoulder range; each failed target tries its :data:`BODY_RETRIES` nearest grid points.
+    """
+    pending = np.flatnonzero(batch.status != 0)
+    if not pending.size:
+        return batch
+    lim = chain.limits
+    tb = np.linspace(lim[0, 0], lim[0, 1], 13) if free_trunk else np.array([np.nan])
+    tg = np.linspace(lim[1, 0], lim[1, 1], 5) if free_shoulder else np.array([np.nan])
+    bb, gg = (a.ravel() for a in np.meshgrid(tb, tg, indexing="ij"))
+    cost = np.zeros((pending.size, bb.size))
+    if free_trunk:
+        cost += np.abs(bb[None, :] - beta[pending, None]) / max(lim[0, 1] - lim[0, 0], 1e-9)
+    if free_shoulder:
+        cost += np.abs(gg[None, :] - gamma[pending, None]) / max(lim[1, 1] - lim[1, 0], 1e-9)
+    order = np.argsort(cost, axis=1, kind="stable")
+    parts: list[tuple[NDArray[np.intp], IKBatch]] = []
+    rows = np.arange(pending.size)
+    for rank in range(min(BODY_RETRIES, bb.size)):
+        if not rows.size:
+            break
+        k = order[rows, rank]
+        idx = pending[rows]
+        nb = np.where(np.isnan(bb[k]), beta[idx], bb[k])
+        ng = np.where(np.isnan(gg[k]), gamma[idx], gg[k])
+        sub = _ClosedForm(chain, g, targets.rows(idx), nb, ng, opts.rows(idx)).run()
+        good = sub.status == 0
+        if np.any(good):
+            parts.append((idx[good], sub.take(np.flatnonzero(good))))
+        rows = rows[~good]
+    return batch.replace_rows(parts)
+
+
+class _ClosedForm:
+    """One batch through the closed-form pipeline: arrays in, :class:`IKBatch` out."""
+
+    def __init__(self, chain: Chain, g: ArmGeometry, targets: Targets, beta: Array,
+                 gamma: Array, opts: _Options) -> None:
+        self.chain, self.g, self.t, self.o = chain, g, targets, opts
+        self.N = len(targets)
+        self.beta, self.gamma = beta, gamma
+        lim = chain.limits[g.arm_offset:].copy()
+        if opts.wrist_bend is not None:
+            lim[5, 0] = max(lim[5, 0], -opts.wrist_bend)
+            lim[5, 1] = min(lim[5, 1], opts.wrist_bend)
+        self.lim = lim
+        self.names = chain.joint_names[g.arm_offset:]
+        self.prev = None if opts.seeds is None else opts.seeds[:, g.arm_offset:]
+
+    def _joints(self, br: Branch, alpha: Array, rows: slice | NDArray[np.intp] = slice(None)
+                ) -> Array:
+        t = self.t
+        return joints_at(aff_rows(self.affs[br.elbow], rows), alpha, shoulder=br.shoulder,
+                         wrist=br.wrist, five_d=t.five_d[rows], hand_roll=t.hand_roll[rows],
+                         prev=None if self.prev is None else self.prev[rows])
+
+    def run(self) -> IKBatch:
+        g, t, N, o = self.g, self.t, self.N, self.o
+        tol = TOLERANCES["limit_rad"]
+        R_sh, p_sh = shoulder_frame(g, self.beta, self.gamma)
+        c = circle(g, R_sh, p_sh, t.position, t.hand)
+        self.c, self.R_sh, self.p_sh = c, R_sh, p_sh
+        reach = c.reach
+        R_t = _target_rotation(R_sh, t)
+        zero = np.zeros(N)
+        self.affs: dict[int, AffineArm] = {}
+        for e in (1, -1):
+            s0 = solve_arm(g, c, zero, R_sh, t.rotation, t.five_d, t.hand_roll, shoulder=1,
+                           elbow=e, wrist=1, prev=self.prev)
+            self.affs[e] = affine_arm(c, s0.R05, s0.q[:, 3], R_t)
+        # body joints outside their limits forbid everything
+        body_src: list[tuple[str, NDArray[np.bool_]]] = []
+        if g.body:
+            L = self.chain.limits
+            for k, val in ((0, self.beta), (1, self.gamma)):
+                out = ~_inside(val, L[k, 0], L[k, 1], tol)
+                low = _lower_side(val, L[k, 0], L[k, 1])
+                name = self.chain.joint_names[k]
+                body_src += [(f"joint:{name}:lower", out & low),
+                             (f"joint:{name}:upper", out & ~low)]
+        body_bad = np.zeros(N, bool)
+        for _, m in body_src:
+            body_bad |= m
+        # obstacles: sign changes of the clearance, shared by every branch
+        self.bodies = _arm_bodies(self.chain, g)
+        self.obs: list[tuple[Array, NDArray[np.bool_]]] = []
+        idx = np.flatnonzero(reach)
+        for ob in o.obstacles:
+            roots = np.full((N, 1), np.nan)
+            blocked = np.zeros(N, bool)
+            if idx.size:
+                rr, bb = obstacle_boundaries(ob, self.bodies, _sub_circle(c, idx), R_sh[idx],
+                                             p_sh[idx], OBSTACLE_MARGIN,
+                                             tol=TOLERANCES["obstacle_boundary_rad"])
+                roots = np.full((N, rr.shape[1]), np.nan)
+                roots[idx], blocked[idx] = rr, bb
+            self.obs.append((roots, blocked))
+        obs_c = np.concatenate([r for r, _ in self.obs], 1) if self.obs else np.zeros((N, 0))
+        # partition and verdicts per branch
+        parts: list[tuple[Array, Array, Array, Array]] = []
+        arcs_b: list[ArcSet] = []
+        jl_width = np.zeros((8, N))
+        empty = ArcSet(np.full((N, 1), np.nan), np.full((N, 1), np.nan), np.zeros(N, np.int64))
+        for b, br in enumerate(ALL_BRANCHES):
+            th6 = self.affs[br.elbow].th6
+            if not np.any(_inside(th6, self.lim[3, 0], self.lim[3, 1], tol)):
+                # the elbow angle is the same for every alpha: this branch is out everywhere
+                full = np.full((N, 1), TWO_PI)
+                J = np.broadcast_to(th6[:, None, None], (N, 1, 7)) * (np.arange(7) == 3)
+                parts.append((np.full((N, 1), -np.pi), full, np.zeros((N, 1)),
+                              J + np.where(np.arange(7) == 3, 0.0, self.lim.mean(1))))
+                arcs_b.append(empty)
+                continue
+            cands = np.concatenate(
+                [limit_candidates(self.affs[br.elbow], self.lim, five_d=t.five_d), obs_c], 1)
+            S, W, M = partition(cands)
+            J = self._joints(br, M)
+            jok = np.all(_inside(J, self.lim[:, 0], self.lim[:, 1], tol), axis=-1)
+            ok = jok & (W > 0) & reach[:, None] & ~body_bad[:, None]
+            for roots, blocked in self.obs:
+                ok &= ~_obstacle_blocked(roots, blocked, M)
+            jl_width[b] = np.sum(W * jok, axis=1)
+            parts.append((S, W, M, J))
+            arcs_b.append(ArcSet(*runs(S, W, ok)))
+        self.arcs_b = arcs_b
+        R = max(a.lo.shape[1] for a in arcs_b)
+        feas = ArcSet(*union(np.concatenate([_pad_last(a.lo, R, np.nan) for a in arcs_b], 1),
+                             np.concatenate([_pad_last(a.hi, R, np.nan) for a in arcs_b], 1)))
+        # alpha and branch
+        cand_alpha, score = self._policy()
+        any_ok = np.isfinite(score).any(axis=0)
+        rows = np.arange(N)
+        if o.seeds is not None:
+            Jb = np.stack([self._full(br, cand_alpha[b]) for b, br in enumerate(ALL_BRANCHES)])
+            key = np.where(np.isfinite(score), _linf(Jb, o.seeds[None]), np.inf)
+            best = np.argmin(key, axis=0)
+        else:
+            best = np.argmax(score, axis=0)
+        alpha_best = cand_alpha[best, rows]
+        # candidate solutions
+        if o.branches == "all":
+            slots = np.stack([np.where(member(a.lo, a.hi, alpha_best[:, None])[:, 0], b, -1)
+                              for b, a in enumerate(arcs_b)], axis=1)
+            slots[rows, best] = best
+            slots = np.where(any_ok[:, None], slots, -1)
+            sol_alpha = np.broadcast_to(alpha_best[:, None], slots.shape).copy()
+        else:
+            slots = np.where(any_ok, best, -1)[:, None]
+            sol_alpha = alpha_best[:, None].copy()
+        S_ = slots.shape[1]
+        Jall = np.zeros((N, S_, self.chain.dof))
+        for b, br in enumerate(ALL_BRANCHES):
+            m = slots == b
+            if np.any(m):
+                r_, k_ = np.nonzero(m)
+                Jall[r_, k_] = self._full(br, sol_alpha[r_, k_], rows=r_)
+        valid = slots >= 0
+        ep, er = _verify_batch(g, Jall, t)
+        valid &= ep <= TOLERANCES["verify_position_m"]
+        valid &= er <= TOLERANCES["verify_orientation_rad"]
+        valid &= self.chain.within_limits(Jall, tol=tol)
+        valid &= _inside(Jall[..., g.arm_offset + 5], self.lim[5, 0], self.lim[5, 1], tol)
+        valid &= self._clear(sol_alpha, valid)
+        # order and filter
+        step_fail = np.zeros_like(valid)
+        if o.seeds is not None:
+            dist = _linf(Jall, o.seeds[:, None, :])
+            if o.max_step is not None:
+                step_fail = valid & (dist > o.max_step)
+                valid &= dist <= o.max_step
+            key2 = np.where(valid, dist, np.inf)
+        else:
+            sc = np.take_along_axis(score.T, np.maximum(slots, 0), 1)
+            key2 = np.where(valid, -sc, np.inf)
+            key2[:, 0] = np.where(valid[:, 0], -np.inf, key2[:, 0])
+        order = np.argsort(key2, axis=1, kind="stable")
+        valid = np.take_along_axis(valid, order, 1)
+        slots = np.take_along_axis(slots, order, 1)
+        Jall = np.take_along_axis(Jall, order[..., None], 1)
+        sol_alpha = np.take_along_axis(sol_alpha, order, 1)
+        ep, er = np.take_along_axis(ep, order, 1), np.take_along_axis(er, order, 1)
+        count = valid.sum(axis=1)
+        defined = c.r > 1e-9
+        sol_alpha = np.where(valid & defined[:, None], sol_alpha, np.nan)
+        sl = np.maximum(slots, 0)
+        branch = np.where(valid[..., None], BRANCH_SIGNS[sl], 0).astype(np.int8)
+        nan = np.where(valid, 0.0, np.nan)
+        lo_b = np.stack([_pad_last(a.lo, R, np.nan) for a in arcs_b], 1)
+        hi_b = np.stack([_pad_last(a.hi, R, np.nan) for a in arcs_b], 1)
+        cnt_b = np.stack([a.count for a in arcs_b], 1)
+        sol_feas = ArcSet(lo_b[rows[:, None], sl], hi_b[rows[:, None], sl],
+                          np.where(valid, cnt_b[rows[:, None], sl], 0))
+        # forbidden sectors of the reported branch
+        report = np.where(any_ok, best, np.argmax(jl_width, axis=0))
+        forbidden = self._forbidden(report, parts, body_src)
+        status = np.where(~reach, 1, np.where(count > 0, 0, 2)).astype(np.int8)
+        msg = self._messages(status, any_ok, step_fail.any(axis=1), forbidden)
+        trunk = self.beta if g.body else np.full(N, np.nan)
+        shoulder = self.gamma if g.body else np.full(N, np.nan)
+        return IKBatch(status, msg, trunk, shoulder, Jall + nan[..., None], sol_alpha, branch,
+                       ep + nan, er + nan, count, sol_feas, feas, forbidden)
+
+    def _policy(self) -> tuple[Array, Array]:
+        """Per branch: the alpha the policy picks ``(8, N)`` and its score (higher is better,
+        -inf when the branch has no feasible alpha)."""
+        o, N = self.o, self.N
+        inset = TOLERANCES["alpha_inset_rad"]
+        target = self._target_alpha()
+        cand = np.zeros((8, N))
+        score = np.full((8, N), -np.inf)
+        r = np.arange(N)
+        for b, A in enumerate(self.arcs_b):
+            lo, hi = A.lo, A.hi
+            w = np.where(np.isnan(lo), -1.0, hi - lo)
+            full = w >= TWO_PI - 1e-12
+            if target is None:
+                k = np.argmax(w, axis=1)
+                wk = w[r, k]
+                mid = np.where(full[r, k], 0.0, lo[r, k] + wk / 2.0)
+                cand[b] = np.mod(mid + np.pi, TWO_PI) - np.pi
+                score[b] = np.where(wk > 0, wk, -np.inf)
+                continue
+            ta = target[:, None]
+            e = np.minimum(inset, w / 2.0)
+            off = np.mod(ta - lo, TWO_PI)
+            if o.alpha is not None:
+                inside = (w > 0) & ((off <= w) | full)
+                dist = np.where(inside, 0.0, np.inf)
+                near = np.broadcast_to(ta, w.shape)
+            else:
+                inside = (w > 0) & (((off >= e) & (off <= w - e)) | full)
+                d_lo = np.abs(np.mod(ta - (lo + e) + np.pi, TWO_PI) - np.pi)
+                d_hi = np.abs(np.mod(ta - (hi - e) + np.pi, TWO_PI) - np.pi)
+                near = np.where(d_lo <= d_hi, lo + e, hi - e)
+                dist = np.where(inside, 0.0, np.minimum(d_lo, d_hi))
+            dist = np.where(w > 0, dist, np.inf)
+            k = np.argmin(dist, axis=1)
+            chosen = np.where(dist[r, k] == 0, target, near[r, k])
+            cand[b] = np.mod(chosen + np.pi, TWO_PI) - np.pi
+            margin = np.minimum(np.mod(cand[b] - lo[r, k], TWO_PI),
+                                np.mod(hi[r, k] - cand[b], TWO_PI))
+            margin = np.where(full[r, k], np.pi, margin)
+            score[b] = np.where(np.isfinite(dist[r, k]), -dist[r, k] * 1e3 + margin, -np.inf)
+        return cand, score
+
+    def _target_alpha(self) -> Array | None:
+        o, g, N = self.o, self.g, self.N
+        if o.alpha is not None:
+            return o.alpha
+        if o.policy == "preferred":
+            return np.full(N, o.preferred)
+        if o.policy == "nearest" and o.seeds is not None:
+            s = o.seeds
+            b = s[:, 0] if g.body else np.zeros(N)
+            gm = s[:, 1] if g.body else np.zeros(N)
+            a, _ = alpha_of(g, b, gm, s[:, g.arm_offset:])
+            return np.where(np.isnan(a), 0.0, a)
+        return None
+
+    def _full(self, br: Branch, alpha: Array, rows: NDArray[np.intp] | slice = slice(None)
+              ) -> Array:
+        J = self._joints(br, alpha[:, None], rows)[:, 0]
+        J = _fit(J, self.lim[:, 0], self.lim[:, 1], TOLERANCES["limit_rad"])
+        if self.g.body:
+            return np.concatenate([self.beta[rows, None], self.gamma[rows, None], J], axis=1)
+        return J
+
+    def _clear(self, alpha: Array, valid: NDArray[np.bool_]) -> NDArray[np.bool_]:
+        ok = np.ones(alpha.shape, bool)
+        if not self.o.obstacles:
+            return ok
+        r_, k_ = np.nonzero(valid)
+        if not r_.size:
+            return ok
+        sub = _sub_circle(self.c, r_)
+        for ob in self.o.obstacles:
+            cl = obstacle_clearance(ob, self.bodies, sub, self.R_sh[r_], self.p_sh[r_],
+                                    alpha[r_, k_][:, None], OBSTACLE_MARGIN)[:, 0]
+            ok[r_, k_] &= cl >= -1e-12
+        return ok
+
+    def _forbidden(self, report: NDArray[np.intp],
+                   parts: list[tuple[Array, Array, Array, Array]],
+                   body_src: list[tuple[str, NDArray[np.bool_]]]) -> list[tuple[str, ArcSet]]:
+        N, tol = self.N, TOLERANCES["limit_rad"]
+        reach = self.c.reach
+        out: list[tuple[str, ArcSet]] = []
+        for name, m in body_src:
+            m = m & reach
+            out.append((name, ArcSet(np.where(m, -np.pi, np.nan)[:, None],
+                                     np.where(m, np.pi, np.nan)[:, None], m.astype(np.int64))))
+        joint_sets: dict[str, list[tuple[NDArray[np.intp], ArcSet]]] = {}
+        for b in range(8):
+            rows = np.flatnonzero((report == b) & reach)
+            if not rows.size:
+                continue
+            S, W, _, J = parts[b]
+            S, W, J = S[rows], W[rows], J[rows]
+            for k in range(7):
+                lo_k, hi_k = self.lim[k]
+                inside = _inside(J[..., k], lo_k, hi_k, tol)
+                low = _lower_side(J[..., k], lo_k, hi_k)
+                for side, m in (("lower", ~inside & low), ("upper", ~inside & ~low)):
+                    if np.any(m):
+                        key = f"joint:{self.names[k]}:{side}"
+                        joint_sets.setdefault(key, []).append((rows, ArcSet(*runs(S, W, m))))
+        for k in range(7):
+            for side in ("lower", "upper"):
+                key = f"joint:{self.names[k]}:{side}"
+                if key in joint_sets:
+                    out.append((key, _scatter(N, joint_sets[key])))
+        for ob, (roots, blocked) in zip(self.o.obstacles, self.obs, strict=True):
+            S, W, M = partition(roots)
+            m = _obstacle_blocked(roots, blocked, M) & (W > 0) & reach[:, None]
+            out.append((f"obstacle:{ob.id}", ArcSet(*runs(S, W, m))))
+        return out
+
+    def _messages(self, status: NDArray[np.int8], any_ok: NDArray[np.bool_],
+                  step_fail: NDArray[np.bool_], forbidden: list[tuple[str, ArcSet]]
+                  ) -> list[str]:
+        g, c = self.g, self.c
+        lo, hi = abs(g.lu - g.lf), g.lu + g.lf
+        msg = [""] * self.N
+        for i in np.flatnonzero(status != 0).tolist():
+            d = float(c.d[i])
+            if status[i] == 1:
+                if d <= 1e-12:
+                    msg[i] = "wrist centre at the shoulder centre: the elbow is free on a sphere"
+                elif d > hi:
+                    msg[i] = (f"target too far: the wrist centre is {d:.6f} m from the "
+                              f"shoulder, the reach is {hi:.6f} m")
+                else:
+                    msg[i] = (f"target too close: the wrist centre is {d:.6f} m from the "
+                              f"shoulder, the inner reach is {lo:.6f} m")
+                continue
+            srcs = sorted({src for src, a in forbidden if a.count[i] > 0})
+            by = f" (forbidden by {', '.join(srcs)})" if srcs else ""
+            if not any_ok[i]:
+                if self.o.alpha is not None:
+                    msg[i] = (f"alpha {self.o.alpha[i]:.6f} rad is outside every feasible "
+                              f"interval{by}")
+                else:
+                    msg[i] = f"every alpha is forbidden{by}"
+            elif step_fail[i]:
+                msg[i] = "no solution within max_joint_step of the seed: cannot continue smoothly"
+            else:
+                msg[i] = "no solution passed the forward-kinematics check"
+        return msg
+
+
+def _scatter(N: int, parts: list[tuple[NDArray[np.intp], ArcSet]]) -> ArcSet:
+    R = max(a.lo.shape[1] for _, a in parts)
+    lo, hi = np.full((N, R), np.nan), np.full((N, R), np.nan)
+    cnt = np.zeros(N, np.int64)
+    for rows, a in parts:
+        lo[rows] = _pad_last(a.lo, R, np.nan)
+        hi[rows] = _pad_last(a.hi, R, np.nan)
+        cnt[rows] = a.count
+    return ArcSet(lo, hi, cnt)
+
+
+def _target_rotation(R_sh: Array, t: Targets) -> Array:
+    """Target rotation in the shoulder frame; for 5-D rows any rotation whose column 1 is
+    the hand direction."""
+    Rt = np.einsum("nji,njk->nik", R_sh, t.rotation)
+    if np.any(t.five_d):
+        h = np.einsum("nji,nj->ni", R_sh, t.hand)
+        helper = np.where(np.abs(h[:, :1]) < 0.9, np.array([[1.0, 0, 0]]),
+                          np.array([[0, 0, 1.0]]))
+        x = helper - np.einsum("ni,ni->n", helper, h)[:, None] * h
+        x /= np.linalg.norm(x, axis=1)[:, None]
+        R5 = np.stack([x, h, np.cross(x, h)], axis=2)
+        Rt = np.where(t.five_d[:, None, None], R5, Rt)
+    return Rt
+
+
+def _verify_batch(g: ArmGeometry, J: Array, t: Targets) -> tuple[Array, Array]:
+    """FK check of solutions ``J (N, S, n)``: position [m] and orientation [rad] errors."""
+    N, S, n = J.shape
+    flat = np.nan_to_num(J.reshape(N * S, n))
+    o = g.arm_offset
+    b = flat[:, 0] if g.body else np.zeros(N * S)
+    gm = flat[:, 1] if g.body else np.zeros(N * S)
+    R, p, _ = arm_fk(g, b, gm, flat[:, o:])
+    R, p = R.reshape(N, S, 3, 3), p.reshape(N, S, 3)
+    ep = np.linalg.norm(p - t.position[:, None, :], axis=-1)
+    er6 = rotation_angle(np.einsum("nsji,njk->nsik", R, t.rotation))
+    y = R[..., :, 1]
+    er5 = np.arctan2(np.linalg.norm(np.cross(y, t.hand[:, None, :]), axis=-1),
+                     np.einsum("nsi,ni->ns", y, t.hand))
+    return ep, np.where(t.five_d[:, None], er5, er6)
+
+
+def _linf(q: Array, seed: Array) -> Array:
+    d = np.mod(q - seed + np.pi, TWO_PI) - np.pi
+    return np.max(np.abs(d), axis=-1)
+
+
+def _sub_circle(c: Circle, idx: NDArray[np.intp]) -> Circle:
+    return Circle(c.wrist[idx], c.d[idx], c.n[idx], c.a_c[idx], c.r[idx], c.u[idx], c.v[idx],
+                  c.reach[idx], c.reference_margin[idx], c.hand[idx])
+
+
+def _numeric(
+    chain: Chain,
+    targets: Targets,
+    *,
+    seeds: Array | None,
+    max_step: float | None,
+    branches: str,
+    rng: np.random.Generator | None,
+    obstacles: Sequence[Obstacle],
+) -> list[IKResult]:
+    """Numerical IK for chains without a closed form; one solution per target."""
+    from core.ik_numeric import solve_numeric
+
+    batch = solve_numeric(chain, targets, seed=seeds, rng=rng)
+    out: list[IKResult] = []
+    frames = None
+    if obstacles:
+        from core.fk import link_frames
+
+        frames = link_frames(chain, batch.q)
+    for i in range(len(targets)):
+        if not batch.success[i]:
+            out.append(IKResult(IKStatus.UNREACHABLE, message="numerical IK did not converge "
+                                "within the joint limits (the target may be out of reach)",
+                                solver="numerical"))
+            continue
+        q = batch.q[i]
+        hit = _numeric_collisions(chain, frames[i], obstacles) if frames is not None else []
+        if hit:
+            out.append(IKResult(IKStatus.INFEASIBLE, message="the solution found collides with "
+                                + ", ".join(hit) + " (numerical IK has no redundancy sectors)",
+                                solver="numerical"))
+            continue
+        sol = IKSolution(q.copy(), float("nan"), None, float(batch.position_error[i]),
+                         float(batch.orientation_error[i]))
+        if seeds is not None and max_step is not None and float(_linf(q, seeds[i])) > max_step:
+            out.append(IKResult(IKStatus.INFEASIBLE, message="no solution within "
+                                "max_joint_step of the seed", solver="numerical"))
+            continue
+        out.append(IKResult(IKStatus.OK, (sol,), solver="numerical"))
+    return out
+
+
+def _numeric_collisions(chain: Chain, frames: Array, obstacles: Sequence[Obstacle]) -> list[str]:
+    """Obstacles hit by the link capsules of a configuration with link frames ``(n+1,4,4)``."""
+    from core.geometry import point_box_distance, segment_box_distance, segment_segment_distance
+    from core.obstacles import Box, Capsule, Sphere
+
+    hit: list[str] = []
+    for ob in obstacles:
+        for k, link in enumerate(chain.links):
+            if link.radius <= 0:
+                continue
+            F = frames[k]
+            origin = chain.joints[k].point
+            seg = (F[:3, :3] @ (link.segment - origin).T).T + F[:3, 3]
+            a, b = seg[0], seg[1]
+            if isinstance(ob, Sphere):
+                d = float(segment_segment_distance(a, b, ob.center, ob.center)) - ob.radius
+            elif isinstance(ob, Capsule):
+                d = float(segment_segment_distance(a, b, ob.a, ob.b)) - ob.radius
+            elif isinstance(ob, Box):
+                d = float(segment_box_distance(a, b, ob.center, ob.size / 2, ob.rotation)
+                          if np.any(a != b) else point_box_distance(a, ob.center, ob.size / 2,
+                                                                    ob.rotation))
+            else:
+                raise TypeError(type(ob).__name__)
+            if d - link.radius < 0:
+                hit.append(f"obstacle:{ob.id}")
+                break
+    return hit
