@@ -22,13 +22,13 @@ __all__ = [
     "ArmGeometry",
     "ArmSolution",
     "Circle",
-    "arm_geometry",
+    "alpha_of",
     "arm_fk",
+    "arm_geometry",
     "circle",
     "elbow_point",
     "shoulder_frame",
     "solve_arm",
-    "alpha_of",
 ]
 
 Array = NDArray[np.float64]
@@ -346,9 +346,7 @@ def arm_fk(g: ArmGeometry, beta: Array, gamma: Array, q_arm: Array) -> tuple[Arr
     return R_sh @ R, p_sh + np.einsum("nij,nj->ni", R_sh, T), pts_s
 
 
-def alpha_of(
-    g: ArmGeometry, beta: Array, gamma: Array, q_arm: Array
-) -> tuple[Array, Array]:
+def alpha_of(g: ArmGeometry, beta: Array, gamma: Array, q_arm: Array) -> tuple[Array, Array]:
     """The inverse map alpha(q) [rad] ``(N,)`` and the circle radius r ``(N,)`` [m].
 
     alpha is NaN where r is (numerically) zero: stretched or folded arm (spec 6.4).

@@ -260,8 +260,9 @@ class Chain:
             or abs(np.linalg.det(R) - 1) > 1e-9
             or np.abs(H[3] - [0, 0, 0, 1]).max() > 0
         ):
-            raise ChainError("home pose must be a rigid transform (rotation + translation)",
-                             field="home")
+            raise ChainError(
+                "home pose must be a rigid transform (rotation + translation)", field="home"
+            )
         H = H.copy()
         H.setflags(write=False)
         object.__setattr__(self, "home", H)
@@ -347,6 +348,4 @@ class Chain:
     def within_limits(self, q: ArrayLike, *, tol: float = 1e-9) -> NDArray[np.bool_]:
         """Whether joint vectors ``(..., n)`` are inside the limits (with tolerance ``tol``)."""
         qa = np.asarray(q, dtype=np.float64)
-        return np.all(
-            (qa >= self.limits[:, 0] - tol) & (qa <= self.limits[:, 1] + tol), axis=-1
-        )
+        return np.all((qa >= self.limits[:, 0] - tol) & (qa <= self.limits[:, 1] + tol), axis=-1)

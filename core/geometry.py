@@ -9,8 +9,12 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["point_box_distance", "point_segment_distance", "segment_box_distance",
-           "segment_segment_distance"]
+__all__ = [
+    "point_box_distance",
+    "point_segment_distance",
+    "segment_box_distance",
+    "segment_segment_distance",
+]
 
 Array = NDArray[np.float64]
 
@@ -38,11 +42,15 @@ def segment_segment_distance(p1: Array, q1: Array, p2: Array, q2: Array) -> Arra
     denom = a * e - b * b
     a_s = np.where(a > eps, a, 1.0)
     e_s = np.where(e > eps, e, 1.0)
-    s = np.where(denom > 1e-14 * np.maximum(a * e, eps), np.clip((b * f - c * e) / np.where(
-        denom > 0, denom, 1.0), 0.0, 1.0), 0.0)
+    s = np.where(
+        denom > 1e-14 * np.maximum(a * e, eps),
+        np.clip((b * f - c * e) / np.where(denom > 0, denom, 1.0), 0.0, 1.0),
+        0.0,
+    )
     t = (b * s + f) / e_s
-    s = np.where(t < 0, np.clip(-c / a_s, 0.0, 1.0), np.where(t > 1, np.clip((b - c) / a_s,
-                 0.0, 1.0), s))
+    s = np.where(
+        t < 0, np.clip(-c / a_s, 0.0, 1.0), np.where(t > 1, np.clip((b - c) / a_s, 0.0, 1.0), s)
+    )
     t = np.clip(t, 0.0, 1.0)
     # degenerate segments
     s = np.where(a <= eps, 0.0, s)
@@ -90,7 +98,11 @@ def segment_box_distance(
         lo = np.where(left, lo, x1)
         nx = np.where(left, hi - g * (hi - lo), lo + g * (hi - lo))
         fn = f(nx)
-        x2, f2, x1, f1 = (np.where(left, x1, nx), np.where(left, f1, fn),
-                          np.where(left, nx, x2), np.where(left, fn, f2))
+        x2, f2, x1, f1 = (
+            np.where(left, x1, nx),
+            np.where(left, f1, fn),
+            np.where(left, nx, x2),
+            np.where(left, fn, f2),
+        )
     best = np.minimum(np.minimum(f(lo), f(hi)), np.minimum(f(np.zeros(shape)), f(np.ones(shape))))
     return np.sqrt(np.minimum(best, np.minimum(f1, f2)))

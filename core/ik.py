@@ -12,10 +12,13 @@ Policies (documented choices):
 
 * trunk (beta), when not given: ``atan2(W_y, W_x)`` of the target wrist centre in S, so the
   shoulder line is orthogonal to the target direction (spec 9.6, the author's
-  ``CalcTrunkAng``), clipped to the trunk limits; if the wrist is out of reach from there,
-  the reachable trunk angle nearest to it (a 1-degree scan of the trunk range).
+  ``CalcTrunkAng``), clipped to the trunk limits.
 * shoulder (gamma), when not given: the centre of the shoulder joint's range (0 for mrobot9,
   30 deg for justin9).
+* if the target is unreachable or infeasible at those body angles, the free ones are
+  searched on a grid over their ranges (nearest to the policy first, at most
+  :data:`BODY_RETRIES` tries, grid points out of reach skipped) and the first feasible
+  result is taken.
 * alpha: ``max_margin`` (default) is the centre of the widest arc in which one branch meets
   every constraint (alpha = 0, elbow down, when a whole circle is free); ``nearest`` the
   feasible alpha nearest to the seed's alpha; ``preferred`` the feasible alpha nearest to
@@ -29,7 +32,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -153,16 +156,27 @@ class IKBatch:
         sols = []
         for k in range(int(self.count[i])):
             b = self.branch[i, k]
-            sols.append(IKSolution(self.joints[i, k].copy(), float(self.alpha[i, k]),
-                                   Branch(int(b[0]), int(b[1]), int(b[2])),
-                                   float(self.position_error[i, k]),
-                                   float(self.orientation_error[i, k]),
-                                   self.solution_feasible.row(i, k)))
-        forb = tuple(Sector(src, lo, hi) for src, arcs in self.forbidden
-                     for lo, hi in arcs.row(i))
-        return IKResult(STATUS_CODES[int(self.status[i])], tuple(sols), self.feasible.row(i),
-                        forb, self.message[i], self.solver, float(self.trunk[i]),
-                        float(self.shoulder[i]))
+            sols.append(
+                IKSolution(
+                    self.joints[i, k].copy(),
+                    float(self.alpha[i, k]),
+                    Branch(int(b[0]), int(b[1]), int(b[2])),
+                    float(self.position_error[i, k]),
+                    float(self.orientation_error[i, k]),
+                    self.solution_feasible.row(i, k),
+                )
+            )
+        forb = tuple(Sector(src, lo, hi) for src, arcs in self.forbidden for lo, hi in arcs.row(i))
+        return IKResult(
+            STATUS_CODES[int(self.status[i])],
+            tuple(sols),
+            self.feasible.row(i),
+            forb,
+            self.message[i],
+            self.solver,
+            float(self.trunk[i]),
+            float(self.shoulder[i]),
+        )
 
     def results(self) -> list[IKResult]:
         """Every target's :class:`IKResult`."""
@@ -171,11 +185,21 @@ class IKBatch:
     def take(self, idx: NDArray[np.intp]) -> IKBatch:
         """The rows ``idx`` as a new batch."""
         return IKBatch(
-            self.status[idx], [self.message[i] for i in idx.tolist()], self.trunk[idx],
-            self.shoulder[idx], self.joints[idx], self.alpha[idx], self.branch[idx],
-            self.position_error[idx], self.orientation_error[idx], self.count[idx],
-            self.solution_feasible.take(idx), self.feasible.take(idx),
-            [(src, a.take(idx)) for src, a in self.forbidden], self.solver)
+            self.status[idx],
+            [self.message[i] for i in idx.tolist()],
+            self.trunk[idx],
+            self.shoulder[idx],
+            self.joints[idx],
+            self.alpha[idx],
+            self.branch[idx],
+            self.position_error[idx],
+            self.orientation_error[idx],
+            self.count[idx],
+            self.solution_feasible.take(idx),
+            self.feasible.take(idx),
+            [(src, a.take(idx)) for src, a in self.forbidden],
+            self.solver,
+        )
 
     def replace_rows(self, parts: Sequence[tuple[NDArray[np.intp], IKBatch]]) -> IKBatch:
         """A copy with the rows ``idx`` of each part replaced by that part's rows."""
@@ -207,7 +231,7 @@ def _put_arcs(dst: ArcSet, idx: NDArray[np.intp], src: ArcSet) -> ArcSet:
 def _replace(b: IKBatch, idx: NDArray[np.intp], p: IKBatch) -> IKBatch:
     S = max(b.joints.shape[1], p.joints.shape[1])
 
-    def put(dst: Array, src: Array, fill: float, axis_len: int = S) -> Array:
+    def put(dst: NDArray[Any], src: NDArray[Any], fill: float, axis_len: int = S) -> NDArray[Any]:
         shape = (dst.shape[0], axis_len, *dst.shape[2:])
         out = np.full(shape, fill, dtype=dst.dtype)
         out[:, : dst.shape[1]] = dst
@@ -226,22 +250,42 @@ def _replace(b: IKBatch, idx: NDArray[np.intp], p: IKBatch) -> IKBatch:
     count[idx] = p.count
     sf = _put_arcs(_ArcSet3(b.solution_feasible, S), idx, _ArcSet3(p.solution_feasible, S))
     forb = dict(b.forbidden)
-    R = max([1] + [a.lo.shape[-1] for _, a in b.forbidden] + [a.lo.shape[-1] for _, a in p.forbidden])
+    R = max(
+        [1] + [a.lo.shape[-1] for _, a in b.forbidden] + [a.lo.shape[-1] for _, a in p.forbidden]
+    )
     keys = list(forb) + [k for k, _ in p.forbidden if k not in forb]
     new_forb = []
     pf = dict(p.forbidden)
     N = len(b)
     for k in keys:
-        base = forb.get(k, ArcSet(np.full((N, R), np.nan), np.full((N, R), np.nan),
-                                  np.zeros(N, np.int64)))
-        part = pf.get(k, ArcSet(np.full((idx.size, R), np.nan), np.full((idx.size, R), np.nan),
-                                np.zeros(idx.size, np.int64)))
+        base = forb.get(
+            k, ArcSet(np.full((N, R), np.nan), np.full((N, R), np.nan), np.zeros(N, np.int64))
+        )
+        part = pf.get(
+            k,
+            ArcSet(
+                np.full((idx.size, R), np.nan),
+                np.full((idx.size, R), np.nan),
+                np.zeros(idx.size, np.int64),
+            ),
+        )
         new_forb.append((k, _put_arcs(base, idx, part)))
-    return IKBatch(status, msg, trunk, shoulder, put(b.joints, p.joints, np.nan),
-                   put(b.alpha, p.alpha, np.nan), put(b.branch, p.branch, 0),
-                   put(b.position_error, p.position_error, np.nan),
-                   put(b.orientation_error, p.orientation_error, np.nan), count, sf,
-                   _put_arcs(b.feasible, idx, p.feasible), new_forb, b.solver)
+    return IKBatch(
+        status,
+        msg,
+        trunk,
+        shoulder,
+        put(b.joints, p.joints, np.nan),
+        put(b.alpha, p.alpha, np.nan),
+        put(b.branch, p.branch, 0),
+        put(b.position_error, p.position_error, np.nan),
+        put(b.orientation_error, p.orientation_error, np.nan),
+        count,
+        sf,
+        _put_arcs(b.feasible, idx, p.feasible),
+        new_forb,
+        b.solver,
+    )
 
 
 def _ArcSet3(a: ArcSet, S: int) -> ArcSet:
@@ -278,7 +322,9 @@ def _lower_side(x: Array, lo: Array | float, hi: Array | float) -> NDArray[np.bo
     return np.mod(lo - x, TWO_PI) <= np.mod(x - hi, TWO_PI)
 
 
-def _obstacle_blocked(roots: Array, start_blocked: NDArray[np.bool_], alpha: Array) -> Array:
+def _obstacle_blocked(
+    roots: Array, start_blocked: NDArray[np.bool_], alpha: Array
+) -> NDArray[np.bool_]:
     """Whether alphas ``(N, K)`` are forbidden by an obstacle with sign changes ``roots``."""
     a = np.mod(alpha + np.pi, TWO_PI) - np.pi
     crossed = np.sum(roots[:, None, :] <= a[:, :, None], axis=2)
@@ -293,29 +339,11 @@ def body_policy(
     if not g.body:
         return np.zeros(N), np.zeros(N)
     lim = chain.limits
-    gamma = (
-        np.full(N, 0.5 * (lim[1, 0] + lim[1, 1])) if shoulder is None else shoulder
-    )
+    gamma = np.full(N, 0.5 * (lim[1, 0] + lim[1, 1])) if shoulder is None else shoulder
     if trunk is not None:
         return trunk, gamma
     wrist = targets.position - g.lh * targets.hand
     beta = np.clip(np.arctan2(wrist[:, 1], wrist[:, 0]), lim[0, 0], lim[0, 1])
-    R_sh, p_sh = shoulder_frame(g, beta, gamma)
-    d = np.linalg.norm(wrist - p_sh, axis=1)
-    lo, hi = abs(g.lu - g.lf), g.lu + g.lf
-    bad = (d > hi) | (d < lo)
-    if np.any(bad):
-        idx = np.flatnonzero(bad)
-        scan = np.linspace(lim[0, 0], lim[0, 1], max(2, int(np.ceil(np.rad2deg(lim[0, 1] - lim[0, 0]))) + 1))
-        bb = np.broadcast_to(scan, (idx.size, scan.size))
-        gg = np.broadcast_to(gamma[idx, None], bb.shape)
-        _, ps = shoulder_frame(g, bb, gg)
-        ds = np.linalg.norm(wrist[idx, None, :] - ps, axis=2)
-        ok = (ds <= hi) & (ds >= lo)
-        cost = np.where(ok, np.abs(bb - beta[idx, None]), np.inf)
-        k = np.argmin(cost, axis=1)
-        has = np.isfinite(cost[np.arange(idx.size), k])
-        beta[idx[has]] = scan[k[has]]
     return beta, gamma
 
 
@@ -326,8 +354,10 @@ def _per_target(x: float | ArrayLike | None, N: int, name: str) -> Array | None:
     if a.ndim == 0:
         a = np.full(N, float(a))
     if a.shape != (N,):
-        raise InputError(f"{name} must be a number or have one value per target ({N}), "
-                         f"got shape {a.shape}", field=name)
+        raise InputError(
+            f"{name} must be a number or have one value per target ({N}), got shape {a.shape}",
+            field=name,
+        )
     bad = np.flatnonzero(~np.isfinite(a))
     if bad.size:
         raise InputError(f"{name}[{bad[0]}] is not finite", field=name, index=int(bad[0]))
@@ -336,8 +366,9 @@ def _per_target(x: float | ArrayLike | None, N: int, name: str) -> Array | None:
 
 def _arm_bodies(chain: Chain, g: ArmGeometry) -> ArmBodies:
     o = g.arm_offset
-    return ArmBodies(chain.links[o + 2].radius, chain.links[o + 3].radius,
-                     chain.links[o + 4].radius)
+    return ArmBodies(
+        chain.links[o + 2].radius, chain.links[o + 3].radius, chain.links[o + 4].radius
+    )
 
 
 def _check_options(
@@ -353,31 +384,39 @@ def _check_options(
 ) -> Array | None:
     n = chain.dof
     if alpha_policy not in ("max_margin", "nearest", "preferred"):
-        raise InputError(f"unknown alpha_policy {alpha_policy!r}; valid: max_margin, nearest, "
-                         "preferred", field="alpha_policy", value=alpha_policy)
+        raise InputError(
+            f"unknown alpha_policy {alpha_policy!r}; valid: max_margin, nearest, preferred",
+            field="alpha_policy",
+            value=alpha_policy,
+        )
     if branches not in ("best", "all"):
-        raise InputError(f"unknown branches {branches!r}; valid: best, all", field="branches",
-                         value=branches)
+        raise InputError(
+            f"unknown branches {branches!r}; valid: best, all", field="branches", value=branches
+        )
     if max_joint_step is not None and not (np.isfinite(max_joint_step) and max_joint_step > 0):
-        raise InputError("max_joint_step must be > 0", field="max_joint_step",
-                         value=max_joint_step)
+        raise InputError("max_joint_step must be > 0", field="max_joint_step", value=max_joint_step)
     if wrist_bend is not None and not (np.isfinite(wrist_bend) and wrist_bend > 0):
         raise InputError("wrist_bend must be > 0", field="wrist_bend", value=wrist_bend)
     if not np.isfinite(preferred_alpha):
-        raise InputError("preferred_alpha must be finite", field="preferred_alpha",
-                         value=preferred_alpha)
+        raise InputError(
+            "preferred_alpha must be finite", field="preferred_alpha", value=preferred_alpha
+        )
     if seed is None:
         return None
     s = np.asarray(seed, dtype=np.float64)
     if s.shape == (n,):
         s = np.broadcast_to(s, (N, n))
     if s.shape != (N, n):
-        raise InputError(f"seed must have shape ({n},) or ({N}, {n}), got {s.shape}",
-                         field="seed", value=list(s.shape))
+        raise InputError(
+            f"seed must have shape ({n},) or ({N}, {n}), got {s.shape}",
+            field="seed",
+            value=list(s.shape),
+        )
     bad = np.argwhere(~np.isfinite(s))
     if bad.size:
-        raise InputError(f"seed{list(bad[0])} is not finite", field="seed",
-                         index=tuple(int(x) for x in bad[0]))
+        raise InputError(
+            f"seed{list(bad[0])} is not finite", field="seed", index=tuple(int(x) for x in bad[0])
+        )
     return s
 
 
@@ -421,19 +460,39 @@ def solve(
     g = arm_geometry(chain)
     if g is None:
         N = len(targets)
-        seeds = _check_options(chain, N, alpha_policy=alpha_policy, branches=branches,
-                               seed=seed, max_joint_step=max_joint_step,
-                               wrist_bend=wrist_bend, preferred_alpha=preferred_alpha)
+        seeds = _check_options(
+            chain,
+            N,
+            alpha_policy=alpha_policy,
+            branches=branches,
+            seed=seed,
+            max_joint_step=max_joint_step,
+            wrist_bend=wrist_bend,
+            preferred_alpha=preferred_alpha,
+        )
         if trunk is not None or shoulder is not None or alpha is not None:
-            raise InputError(f"robot '{chain.name}' has no closed form (it is not of the "
-                             "mrobot S-R-S type): trunk, shoulder and alpha cannot be set",
-                             field="alpha" if alpha is not None else "trunk")
-        return _numeric(chain, targets, seeds=seeds, max_step=max_joint_step, rng=rng,
-                        obstacles=obstacles)
-    return solve_batch(chain, targets, trunk=trunk, shoulder=shoulder, alpha=alpha,
-                       alpha_policy=alpha_policy, preferred_alpha=preferred_alpha, seed=seed,
-                       max_joint_step=max_joint_step, obstacles=obstacles, branches=branches,
-                       wrist_bend=wrist_bend).results()
+            raise InputError(
+                f"robot '{chain.name}' has no closed form (it is not of the "
+                "mrobot S-R-S type): trunk, shoulder and alpha cannot be set",
+                field="alpha" if alpha is not None else "trunk",
+            )
+        return _numeric(
+            chain, targets, seeds=seeds, max_step=max_joint_step, rng=rng, obstacles=obstacles
+        )
+    return solve_batch(
+        chain,
+        targets,
+        trunk=trunk,
+        shoulder=shoulder,
+        alpha=alpha,
+        alpha_policy=alpha_policy,
+        preferred_alpha=preferred_alpha,
+        seed=seed,
+        max_joint_step=max_joint_step,
+        obstacles=obstacles,
+        branches=branches,
+        wrist_bend=wrist_bend,
+    ).results()
 
 
 def solve_batch(
@@ -462,22 +521,40 @@ def solve_batch(
     """
     g = arm_geometry(chain)
     if g is None:
-        raise InputError(f"robot '{chain.name}' is not of the mrobot S-R-S type; use solve()",
-                         field="robot")
+        raise InputError(
+            f"robot '{chain.name}' is not of the mrobot S-R-S type; use solve()", field="robot"
+        )
     N = len(targets)
-    seeds = _check_options(chain, N, alpha_policy=alpha_policy, branches=branches, seed=seed,
-                           max_joint_step=max_joint_step, wrist_bend=wrist_bend,
-                           preferred_alpha=preferred_alpha)
+    seeds = _check_options(
+        chain,
+        N,
+        alpha_policy=alpha_policy,
+        branches=branches,
+        seed=seed,
+        max_joint_step=max_joint_step,
+        wrist_bend=wrist_bend,
+        preferred_alpha=preferred_alpha,
+    )
     if alpha_policy == "nearest" and seeds is None and alpha is None:
         raise InputError("alpha_policy 'nearest' needs a seed", field="seed")
     tr = _per_target(trunk, N, "trunk")
     sh = _per_target(shoulder, N, "shoulder")
     al = _per_target(alpha, N, "alpha")
     if not g.body and (tr is not None or sh is not None):
-        raise InputError(f"robot '{chain.name}' has no trunk or shoulder joint; omit "
-                         "trunk/shoulder", field="trunk" if tr is not None else "shoulder")
-    opts = _Options(al, alpha_policy, preferred_alpha, seeds, max_joint_step, tuple(obstacles),
-                    branches, wrist_bend)
+        raise InputError(
+            f"robot '{chain.name}' has no trunk or shoulder joint; omit trunk/shoulder",
+            field="trunk" if tr is not None else "shoulder",
+        )
+    opts = _Options(
+        al,
+        alpha_policy,
+        preferred_alpha,
+        seeds,
+        max_joint_step,
+        tuple(obstacles),
+        branches,
+        wrist_bend,
+    )
     beta, gamma = body_policy(g, chain, targets, tr, sh)
     batch = _ClosedForm(chain, g, targets, beta, gamma, opts).run()
     if g.body and (tr is None or sh is None) and N:
@@ -497,13 +574,22 @@ class _Options:
     wrist_bend: float | None
 
     def rows(self, idx: NDArray[np.intp]) -> _Options:
-        return _Options(None if self.alpha is None else self.alpha[idx], self.policy,
-                        self.preferred, None if self.seeds is None else self.seeds[idx],
-                        self.max_step, self.obstacles, self.branches, self.wrist_bend)
+        return _Options(
+            None if self.alpha is None else self.alpha[idx],
+            self.policy,
+            self.preferred,
+            None if self.seeds is None else self.seeds[idx],
+            self.max_step,
+            self.obstacles,
+            self.branches,
+            self.wrist_bend,
+        )
 
 
-BODY_RETRIES = 16
-"""How many other (trunk, shoulder) grid points a failed target is tried with."""
+BODY_RETRIES = 40
+"""How many other (trunk, shoulder) grid points a failed target is tried with at most."""
+BODY_GRID = (19, 7)
+"""Trunk x shoulder grid of the body retry (over each joint's range)."""
 
 
 def _retry_body(
@@ -519,32 +605,40 @@ def _retry_body(
 ) -> IKBatch:
     """Re-solve failed rows with other body angles, nearest to the policy first.
 
-    The grid has 13 trunk angles over the trunk range and 5 shoulder angles over the
-    shoulder range; each failed target tries its :data:`BODY_RETRIES` nearest grid points.
+    The grid spans the trunk and shoulder ranges (:data:`BODY_GRID`); grid points from which
+    the wrist centre is out of reach are skipped without solving, and each failed target
+    tries at most :data:`BODY_RETRIES` of the others.
     """
     pending = np.flatnonzero(batch.status != 0)
     if not pending.size:
         return batch
     lim = chain.limits
-    tb = np.linspace(lim[0, 0], lim[0, 1], 13) if free_trunk else np.array([np.nan])
-    tg = np.linspace(lim[1, 0], lim[1, 1], 5) if free_shoulder else np.array([np.nan])
+    tb = np.linspace(lim[0, 0], lim[0, 1], BODY_GRID[0]) if free_trunk else np.array([np.nan])
+    tg = np.linspace(lim[1, 0], lim[1, 1], BODY_GRID[1]) if free_shoulder else np.array([np.nan])
     bb, gg = (a.ravel() for a in np.meshgrid(tb, tg, indexing="ij"))
-    cost = np.zeros((pending.size, bb.size))
+    P = pending.size
+    B = np.where(np.isnan(bb)[None, :], beta[pending, None], bb[None, :])
+    G = np.where(np.isnan(gg)[None, :], gamma[pending, None], gg[None, :])
+    cost = np.zeros((P, bb.size))
     if free_trunk:
-        cost += np.abs(bb[None, :] - beta[pending, None]) / max(lim[0, 1] - lim[0, 0], 1e-9)
+        cost += np.abs(B - beta[pending, None]) / max(lim[0, 1] - lim[0, 0], 1e-9)
     if free_shoulder:
-        cost += np.abs(gg[None, :] - gamma[pending, None]) / max(lim[1, 1] - lim[1, 0], 1e-9)
+        cost += np.abs(G - gamma[pending, None]) / max(lim[1, 1] - lim[1, 0], 1e-9)
+    wrist = targets.position[pending] - g.lh * targets.hand[pending]
+    _, p_sh = shoulder_frame(g, B, G)
+    d = np.linalg.norm(wrist[:, None, :] - p_sh, axis=2)
+    reachable = (d <= g.lu + g.lf) & (d >= abs(g.lu - g.lf)) & (d > 1e-9)
+    cost = np.where(reachable, cost, np.inf)
     order = np.argsort(cost, axis=1, kind="stable")
     parts: list[tuple[NDArray[np.intp], IKBatch]] = []
-    rows = np.arange(pending.size)
+    rows = np.arange(P)
     for rank in range(min(BODY_RETRIES, bb.size)):
+        rows = rows[np.isfinite(cost[rows, order[rows, rank]])]
         if not rows.size:
             break
         k = order[rows, rank]
         idx = pending[rows]
-        nb = np.where(np.isnan(bb[k]), beta[idx], bb[k])
-        ng = np.where(np.isnan(gg[k]), gamma[idx], gg[k])
-        sub = _ClosedForm(chain, g, targets.rows(idx), nb, ng, opts.rows(idx)).run()
+        sub = _ClosedForm(chain, g, targets.rows(idx), B[rows, k], G[rows, k], opts.rows(idx)).run()
         good = sub.status == 0
         if np.any(good):
             parts.append((idx[good], sub.take(np.flatnonzero(good))))
@@ -555,25 +649,39 @@ def _retry_body(
 class _ClosedForm:
     """One batch through the closed-form pipeline: arrays in, :class:`IKBatch` out."""
 
-    def __init__(self, chain: Chain, g: ArmGeometry, targets: Targets, beta: Array,
-                 gamma: Array, opts: _Options) -> None:
+    def __init__(
+        self,
+        chain: Chain,
+        g: ArmGeometry,
+        targets: Targets,
+        beta: Array,
+        gamma: Array,
+        opts: _Options,
+    ) -> None:
         self.chain, self.g, self.t, self.o = chain, g, targets, opts
         self.N = len(targets)
         self.beta, self.gamma = beta, gamma
-        lim = chain.limits[g.arm_offset:].copy()
+        lim = chain.limits[g.arm_offset :].copy()
         if opts.wrist_bend is not None:
             lim[5, 0] = max(lim[5, 0], -opts.wrist_bend)
             lim[5, 1] = min(lim[5, 1], opts.wrist_bend)
         self.lim = lim
-        self.names = chain.joint_names[g.arm_offset:]
-        self.prev = None if opts.seeds is None else opts.seeds[:, g.arm_offset:]
+        self.names = chain.joint_names[g.arm_offset :]
+        self.prev = None if opts.seeds is None else opts.seeds[:, g.arm_offset :]
 
-    def _joints(self, br: Branch, alpha: Array, rows: slice | NDArray[np.intp] = slice(None)
-                ) -> Array:
+    def _joints(
+        self, br: Branch, alpha: Array, rows: slice | NDArray[np.intp] = slice(None)
+    ) -> Array:
         t = self.t
-        return joints_at(aff_rows(self.affs[br.elbow], rows), alpha, shoulder=br.shoulder,
-                         wrist=br.wrist, five_d=t.five_d[rows], hand_roll=t.hand_roll[rows],
-                         prev=None if self.prev is None else self.prev[rows])
+        return joints_at(
+            aff_rows(self.affs[br.elbow], rows),
+            alpha,
+            shoulder=br.shoulder,
+            wrist=br.wrist,
+            five_d=t.five_d[rows],
+            hand_roll=t.hand_roll[rows],
+            prev=None if self.prev is None else self.prev[rows],
+        )
 
     def run(self) -> IKBatch:
         g, t, N, o = self.g, self.t, self.N, self.o
@@ -586,8 +694,19 @@ class _ClosedForm:
         zero = np.zeros(N)
         self.affs: dict[int, AffineArm] = {}
         for e in (1, -1):
-            s0 = solve_arm(g, c, zero, R_sh, t.rotation, t.five_d, t.hand_roll, shoulder=1,
-                           elbow=e, wrist=1, prev=self.prev)
+            s0 = solve_arm(
+                g,
+                c,
+                zero,
+                R_sh,
+                t.rotation,
+                t.five_d,
+                t.hand_roll,
+                shoulder=1,
+                elbow=e,
+                wrist=1,
+                prev=self.prev,
+            )
             self.affs[e] = affine_arm(c, s0.R05, s0.q[:, 3], R_t)
         # body joints outside their limits forbid everything
         body_src: list[tuple[str, NDArray[np.bool_]]] = []
@@ -597,8 +716,10 @@ class _ClosedForm:
                 out = ~_inside(val, L[k, 0], L[k, 1], tol)
                 low = _lower_side(val, L[k, 0], L[k, 1])
                 name = self.chain.joint_names[k]
-                body_src += [(f"joint:{name}:lower", out & low),
-                             (f"joint:{name}:upper", out & ~low)]
+                body_src += [
+                    (f"joint:{name}:lower", out & low),
+                    (f"joint:{name}:upper", out & ~low),
+                ]
         body_bad = np.zeros(N, bool)
         for _, m in body_src:
             body_bad |= m
@@ -610,9 +731,15 @@ class _ClosedForm:
             roots = np.full((N, 1), np.nan)
             blocked = np.zeros(N, bool)
             if idx.size:
-                rr, bb = obstacle_boundaries(ob, self.bodies, _sub_circle(c, idx), R_sh[idx],
-                                             p_sh[idx], OBSTACLE_MARGIN,
-                                             tol=TOLERANCES["obstacle_boundary_rad"])
+                rr, bb = obstacle_boundaries(
+                    ob,
+                    self.bodies,
+                    _sub_circle(c, idx),
+                    R_sh[idx],
+                    p_sh[idx],
+                    OBSTACLE_MARGIN,
+                    tol=TOLERANCES["obstacle_boundary_rad"],
+                )
                 roots = np.full((N, rr.shape[1]), np.nan)
                 roots[idx], blocked[idx] = rr, bb
             self.obs.append((roots, blocked))
@@ -628,12 +755,19 @@ class _ClosedForm:
                 # the elbow angle is the same for every alpha: this branch is out everywhere
                 full = np.full((N, 1), TWO_PI)
                 J = np.broadcast_to(th6[:, None, None], (N, 1, 7)) * (np.arange(7) == 3)
-                parts.append((np.full((N, 1), -np.pi), full, np.zeros((N, 1)),
-                              J + np.where(np.arange(7) == 3, 0.0, self.lim.mean(1))))
+                parts.append(
+                    (
+                        np.full((N, 1), -np.pi),
+                        full,
+                        np.zeros((N, 1)),
+                        J + np.where(np.arange(7) == 3, 0.0, self.lim.mean(1)),
+                    )
+                )
                 arcs_b.append(empty)
                 continue
             cands = np.concatenate(
-                [limit_candidates(self.affs[br.elbow], self.lim, five_d=t.five_d), obs_c], 1)
+                [limit_candidates(self.affs[br.elbow], self.lim, five_d=t.five_d), obs_c], 1
+            )
             S, W, M = partition(cands)
             J = self._joints(br, M)
             jok = np.all(_inside(J, self.lim[:, 0], self.lim[:, 1], tol), axis=-1)
@@ -645,11 +779,15 @@ class _ClosedForm:
             arcs_b.append(ArcSet(*runs(S, W, ok)))
         self.arcs_b = arcs_b
         R = max(a.lo.shape[1] for a in arcs_b)
-        feas = ArcSet(*union(np.concatenate([_pad_last(a.lo, R, np.nan) for a in arcs_b], 1),
-                             np.concatenate([_pad_last(a.hi, R, np.nan) for a in arcs_b], 1)))
+        feas = ArcSet(
+            *union(
+                np.concatenate([_pad_last(a.lo, R, np.nan) for a in arcs_b], 1),
+                np.concatenate([_pad_last(a.hi, R, np.nan) for a in arcs_b], 1),
+            )
+        )
         # alpha and branch
         cand_alpha, score = self._policy()
-        any_ok = np.isfinite(score).any(axis=0)
+        any_ok = np.asarray(np.isfinite(score).any(axis=0), dtype=bool)
         rows = np.arange(N)
         if o.seeds is not None:
             Jb = np.stack([self._full(br, cand_alpha[b]) for b, br in enumerate(ALL_BRANCHES)])
@@ -660,8 +798,13 @@ class _ClosedForm:
         alpha_best = cand_alpha[best, rows]
         # candidate solutions
         if o.branches == "all":
-            slots = np.stack([np.where(member(a.lo, a.hi, alpha_best[:, None])[:, 0], b, -1)
-                              for b, a in enumerate(arcs_b)], axis=1)
+            slots = np.stack(
+                [
+                    np.where(member(a.lo, a.hi, alpha_best[:, None])[:, 0], b, -1)
+                    for b, a in enumerate(arcs_b)
+                ],
+                axis=1,
+            )
             slots[rows, best] = best
             slots = np.where(any_ok[:, None], slots, -1)
             sol_alpha = np.broadcast_to(alpha_best[:, None], slots.shape).copy()
@@ -693,7 +836,7 @@ class _ClosedForm:
         else:
             sc = np.take_along_axis(score.T, np.maximum(slots, 0), 1)
             key2 = np.where(valid, -sc, np.inf)
-            key2[:, 0] = np.where(valid[:, 0], -np.inf, key2[:, 0])
+            key2 = np.where(valid & (slots == best[:, None]), -np.inf, key2)
         order = np.argsort(key2, axis=1, kind="stable")
         valid = np.take_along_axis(valid, order, 1)
         slots = np.take_along_axis(slots, order, 1)
@@ -709,17 +852,34 @@ class _ClosedForm:
         lo_b = np.stack([_pad_last(a.lo, R, np.nan) for a in arcs_b], 1)
         hi_b = np.stack([_pad_last(a.hi, R, np.nan) for a in arcs_b], 1)
         cnt_b = np.stack([a.count for a in arcs_b], 1)
-        sol_feas = ArcSet(lo_b[rows[:, None], sl], hi_b[rows[:, None], sl],
-                          np.where(valid, cnt_b[rows[:, None], sl], 0))
+        sol_feas = ArcSet(
+            lo_b[rows[:, None], sl],
+            hi_b[rows[:, None], sl],
+            np.where(valid, cnt_b[rows[:, None], sl], 0),
+        )
         # forbidden sectors of the reported branch
         report = np.where(any_ok, best, np.argmax(jl_width, axis=0))
         forbidden = self._forbidden(report, parts, body_src)
         status = np.where(~reach, 1, np.where(count > 0, 0, 2)).astype(np.int8)
-        msg = self._messages(status, any_ok, step_fail.any(axis=1), forbidden)
+        step_any = np.asarray(step_fail.any(axis=1), dtype=bool)
+        msg = self._messages(status, any_ok, step_any, forbidden)
         trunk = self.beta if g.body else np.full(N, np.nan)
         shoulder = self.gamma if g.body else np.full(N, np.nan)
-        return IKBatch(status, msg, trunk, shoulder, Jall + nan[..., None], sol_alpha, branch,
-                       ep + nan, er + nan, count, sol_feas, feas, forbidden)
+        return IKBatch(
+            status,
+            msg,
+            trunk,
+            shoulder,
+            Jall + nan[..., None],
+            sol_alpha,
+            branch,
+            ep + nan,
+            er + nan,
+            count,
+            sol_feas,
+            feas,
+            forbidden,
+        )
 
     def _policy(self) -> tuple[Array, Array]:
         """Per branch: the alpha the policy picks ``(8, N)`` and its score (higher is better,
@@ -758,8 +918,9 @@ class _ClosedForm:
             k = np.argmin(dist, axis=1)
             chosen = np.where(dist[r, k] == 0, target, near[r, k])
             cand[b] = np.mod(chosen + np.pi, TWO_PI) - np.pi
-            margin = np.minimum(np.mod(cand[b] - lo[r, k], TWO_PI),
-                                np.mod(hi[r, k] - cand[b], TWO_PI))
+            margin = np.minimum(
+                np.mod(cand[b] - lo[r, k], TWO_PI), np.mod(hi[r, k] - cand[b], TWO_PI)
+            )
             margin = np.where(full[r, k], np.pi, margin)
             score[b] = np.where(np.isfinite(dist[r, k]), -dist[r, k] * 1e3 + margin, -np.inf)
         return cand, score
@@ -774,12 +935,13 @@ class _ClosedForm:
             s = o.seeds
             b = s[:, 0] if g.body else np.zeros(N)
             gm = s[:, 1] if g.body else np.zeros(N)
-            a, _ = alpha_of(g, b, gm, s[:, g.arm_offset:])
+            a, _ = alpha_of(g, b, gm, s[:, g.arm_offset :])
             return np.where(np.isnan(a), 0.0, a)
         return None
 
-    def _full(self, br: Branch, alpha: Array, rows: NDArray[np.intp] | slice = slice(None)
-              ) -> Array:
+    def _full(
+        self, br: Branch, alpha: Array, rows: NDArray[np.intp] | slice = slice(None)
+    ) -> Array:
         J = self._joints(br, alpha[:, None], rows)[:, 0]
         J = _fit(J, self.lim[:, 0], self.lim[:, 1], TOLERANCES["limit_rad"])
         if self.g.body:
@@ -795,21 +957,39 @@ class _ClosedForm:
             return ok
         sub = _sub_circle(self.c, r_)
         for ob in self.o.obstacles:
-            cl = obstacle_clearance(ob, self.bodies, sub, self.R_sh[r_], self.p_sh[r_],
-                                    alpha[r_, k_][:, None], OBSTACLE_MARGIN)[:, 0]
+            cl = obstacle_clearance(
+                ob,
+                self.bodies,
+                sub,
+                self.R_sh[r_],
+                self.p_sh[r_],
+                alpha[r_, k_][:, None],
+                OBSTACLE_MARGIN,
+            )[:, 0]
             ok[r_, k_] &= cl >= -1e-12
         return ok
 
-    def _forbidden(self, report: NDArray[np.intp],
-                   parts: list[tuple[Array, Array, Array, Array]],
-                   body_src: list[tuple[str, NDArray[np.bool_]]]) -> list[tuple[str, ArcSet]]:
+    def _forbidden(
+        self,
+        report: NDArray[np.intp],
+        parts: list[tuple[Array, Array, Array, Array]],
+        body_src: list[tuple[str, NDArray[np.bool_]]],
+    ) -> list[tuple[str, ArcSet]]:
         N, tol = self.N, TOLERANCES["limit_rad"]
         reach = self.c.reach
         out: list[tuple[str, ArcSet]] = []
         for name, m in body_src:
             m = m & reach
-            out.append((name, ArcSet(np.where(m, -np.pi, np.nan)[:, None],
-                                     np.where(m, np.pi, np.nan)[:, None], m.astype(np.int64))))
+            out.append(
+                (
+                    name,
+                    ArcSet(
+                        np.where(m, -np.pi, np.nan)[:, None],
+                        np.where(m, np.pi, np.nan)[:, None],
+                        m.astype(np.int64),
+                    ),
+                )
+            )
         joint_sets: dict[str, list[tuple[NDArray[np.intp], ArcSet]]] = {}
         for b in range(8):
             rows = np.flatnonzero((report == b) & reach)
@@ -836,9 +1016,13 @@ class _ClosedForm:
             out.append((f"obstacle:{ob.id}", ArcSet(*runs(S, W, m))))
         return out
 
-    def _messages(self, status: NDArray[np.int8], any_ok: NDArray[np.bool_],
-                  step_fail: NDArray[np.bool_], forbidden: list[tuple[str, ArcSet]]
-                  ) -> list[str]:
+    def _messages(
+        self,
+        status: NDArray[np.int8],
+        any_ok: NDArray[np.bool_],
+        step_fail: NDArray[np.bool_],
+        forbidden: list[tuple[str, ArcSet]],
+    ) -> list[str]:
         g, c = self.g, self.c
         lo, hi = abs(g.lu - g.lf), g.lu + g.lf
         msg = [""] * self.N
@@ -848,18 +1032,23 @@ class _ClosedForm:
                 if d <= 1e-12:
                     msg[i] = "wrist centre at the shoulder centre: the elbow is free on a sphere"
                 elif d > hi:
-                    msg[i] = (f"target too far: the wrist centre is {d:.6f} m from the "
-                              f"shoulder, the reach is {hi:.6f} m")
+                    msg[i] = (
+                        f"target too far: the wrist centre is {d:.6f} m from the "
+                        f"shoulder, the reach is {hi:.6f} m"
+                    )
                 else:
-                    msg[i] = (f"target too close: the wrist centre is {d:.6f} m from the "
-                              f"shoulder, the inner reach is {lo:.6f} m")
+                    msg[i] = (
+                        f"target too close: the wrist centre is {d:.6f} m from the "
+                        f"shoulder, the inner reach is {lo:.6f} m"
+                    )
                 continue
             srcs = sorted({src for src, a in forbidden if a.count[i] > 0})
             by = f" (forbidden by {', '.join(srcs)})" if srcs else ""
             if not any_ok[i]:
                 if self.o.alpha is not None:
-                    msg[i] = (f"alpha {self.o.alpha[i]:.6f} rad is outside every feasible "
-                              f"interval{by}")
+                    msg[i] = (
+                        f"alpha {self.o.alpha[i]:.6f} rad is outside every feasible interval{by}"
+                    )
                 else:
                     msg[i] = f"every alpha is forbidden{by}"
             elif step_fail[i]:
@@ -886,8 +1075,7 @@ def _target_rotation(R_sh: Array, t: Targets) -> Array:
     Rt = np.einsum("nji,njk->nik", R_sh, t.rotation)
     if np.any(t.five_d):
         h = np.einsum("nji,nj->ni", R_sh, t.hand)
-        helper = np.where(np.abs(h[:, :1]) < 0.9, np.array([[1.0, 0, 0]]),
-                          np.array([[0, 0, 1.0]]))
+        helper = np.where(np.abs(h[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 0, 1.0]]))
         x = helper - np.einsum("ni,ni->n", helper, h)[:, None] * h
         x /= np.linalg.norm(x, axis=1)[:, None]
         R5 = np.stack([x, h, np.cross(x, h)], axis=2)
@@ -907,8 +1095,9 @@ def _verify_batch(g: ArmGeometry, J: Array, t: Targets) -> tuple[Array, Array]:
     ep = np.linalg.norm(p - t.position[:, None, :], axis=-1)
     er6 = rotation_angle(np.einsum("nsji,njk->nsik", R, t.rotation))
     y = R[..., :, 1]
-    er5 = np.arctan2(np.linalg.norm(np.cross(y, t.hand[:, None, :]), axis=-1),
-                     np.einsum("nsi,ni->ns", y, t.hand))
+    er5 = np.arctan2(
+        np.linalg.norm(np.cross(y, t.hand[:, None, :]), axis=-1), np.einsum("nsi,ni->ns", y, t.hand)
+    )
     return ep, np.where(t.five_d[:, None], er5, er6)
 
 
@@ -918,8 +1107,18 @@ def _linf(q: Array, seed: Array) -> Array:
 
 
 def _sub_circle(c: Circle, idx: NDArray[np.intp]) -> Circle:
-    return Circle(c.wrist[idx], c.d[idx], c.n[idx], c.a_c[idx], c.r[idx], c.u[idx], c.v[idx],
-                  c.reach[idx], c.reference_margin[idx], c.hand[idx])
+    return Circle(
+        c.wrist[idx],
+        c.d[idx],
+        c.n[idx],
+        c.a_c[idx],
+        c.r[idx],
+        c.u[idx],
+        c.v[idx],
+        c.reach[idx],
+        c.reference_margin[idx],
+        c.hand[idx],
+    )
 
 
 def _numeric(
@@ -928,7 +1127,6 @@ def _numeric(
     *,
     seeds: Array | None,
     max_step: float | None,
-    branches: str,
     rng: np.random.Generator | None,
     obstacles: Sequence[Obstacle],
 ) -> list[IKResult]:
@@ -944,22 +1142,43 @@ def _numeric(
         frames = link_frames(chain, batch.q)
     for i in range(len(targets)):
         if not batch.success[i]:
-            out.append(IKResult(IKStatus.UNREACHABLE, message="numerical IK did not converge "
-                                "within the joint limits (the target may be out of reach)",
-                                solver="numerical"))
+            out.append(
+                IKResult(
+                    IKStatus.UNREACHABLE,
+                    message="numerical IK did not converge "
+                    "within the joint limits (the target may be out of reach)",
+                    solver="numerical",
+                )
+            )
             continue
         q = batch.q[i]
         hit = _numeric_collisions(chain, frames[i], obstacles) if frames is not None else []
         if hit:
-            out.append(IKResult(IKStatus.INFEASIBLE, message="the solution found collides with "
-                                + ", ".join(hit) + " (numerical IK has no redundancy sectors)",
-                                solver="numerical"))
+            out.append(
+                IKResult(
+                    IKStatus.INFEASIBLE,
+                    message="the solution found collides with "
+                    + ", ".join(hit)
+                    + " (numerical IK has no redundancy sectors)",
+                    solver="numerical",
+                )
+            )
             continue
-        sol = IKSolution(q.copy(), float("nan"), None, float(batch.position_error[i]),
-                         float(batch.orientation_error[i]))
+        sol = IKSolution(
+            q.copy(),
+            float("nan"),
+            None,
+            float(batch.position_error[i]),
+            float(batch.orientation_error[i]),
+        )
         if seeds is not None and max_step is not None and float(_linf(q, seeds[i])) > max_step:
-            out.append(IKResult(IKStatus.INFEASIBLE, message="no solution within "
-                                "max_joint_step of the seed", solver="numerical"))
+            out.append(
+                IKResult(
+                    IKStatus.INFEASIBLE,
+                    message="no solution within max_joint_step of the seed",
+                    solver="numerical",
+                )
+            )
             continue
         out.append(IKResult(IKStatus.OK, (sol,), solver="numerical"))
     return out
@@ -984,9 +1203,11 @@ def _numeric_collisions(chain: Chain, frames: Array, obstacles: Sequence[Obstacl
             elif isinstance(ob, Capsule):
                 d = float(segment_segment_distance(a, b, ob.a, ob.b)) - ob.radius
             elif isinstance(ob, Box):
-                d = float(segment_box_distance(a, b, ob.center, ob.size / 2, ob.rotation)
-                          if np.any(a != b) else point_box_distance(a, ob.center, ob.size / 2,
-                                                                    ob.rotation))
+                d = float(
+                    segment_box_distance(a, b, ob.center, ob.size / 2, ob.rotation)
+                    if np.any(a != b)
+                    else point_box_distance(a, ob.center, ob.size / 2, ob.rotation)
+                )
             else:
                 raise TypeError(type(ob).__name__)
             if d - link.radius < 0:

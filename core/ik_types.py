@@ -149,8 +149,13 @@ class Targets:
 
     def rows(self, idx: NDArray[np.intp] | slice) -> Targets:
         """The targets ``idx`` as a new batch."""
-        return Targets(self.position[idx], self.rotation[idx], self.five_d[idx],
-                       self.hand[idx], self.hand_roll[idx])
+        return Targets(
+            self.position[idx],
+            self.rotation[idx],
+            self.five_d[idx],
+            self.hand[idx],
+            self.hand_roll[idx],
+        )
 
     @staticmethod
     def from_poses(T_base_tool: ArrayLike) -> Targets:
@@ -166,16 +171,18 @@ class Targets:
         bad = np.flatnonzero((err > 1e-6) | (np.linalg.det(R) < 0))
         if bad.size:
             raise InputError(
-                f"targets[{bad[0]}] rotation is not orthonormal", field="targets",
+                f"targets[{bad[0]}] rotation is not orthonormal",
+                field="targets",
                 index=int(bad[0]),
             )
         N = T.shape[0]
-        return Targets(T[:, :3, 3].copy(), R.copy(), np.zeros(N, bool), R[:, :, 1].copy(),
-                       np.zeros(N))
+        return Targets(
+            T[:, :3, 3].copy(), R.copy(), np.zeros(N, bool), R[:, :, 1].copy(), np.zeros(N)
+        )
 
     @staticmethod
     def from_position_quat(position: ArrayLike, quat_xyzw: ArrayLike) -> Targets:
-        """6-D targets from positions ``(N, 3)`` [m] and unit quaternions ``(N, 4)`` (x, y, z, w)."""
+        """6-D targets from positions ``(N, 3)`` [m] and unit quaternions ``(N, 4)`` (x,y,z,w)."""
         p = np.atleast_2d(np.asarray(position, dtype=np.float64))
         q = np.atleast_2d(np.asarray(quat_xyzw, dtype=np.float64))
         if p.shape[1:] != (3,) or q.shape != (p.shape[0], 4):
@@ -185,8 +192,9 @@ class Targets:
         nrm = np.linalg.norm(q, axis=1)
         bad = np.flatnonzero(nrm < 1e-9)
         if bad.size:
-            raise InputError(f"targets[{bad[0]}] quaternion is zero", field="orientation",
-                             index=int(bad[0]))
+            raise InputError(
+                f"targets[{bad[0]}] quaternion is zero", field="orientation", index=int(bad[0])
+            )
         R = matrix_from_quat(q / nrm[:, None])
         N = p.shape[0]
         return Targets(p.copy(), R, np.zeros(N, bool), R[:, :, 1].copy(), np.zeros(N))
@@ -209,8 +217,13 @@ class Targets:
         roll = np.broadcast_to(np.asarray(hand_roll, dtype=np.float64), (N,))
         for a, name in ((p, "position"), (az, "azimuth"), (el, "elevation"), (roll, "hand_roll")):
             _finite(a, name)
-        return Targets(p.copy(), np.broadcast_to(np.eye(3), (N, 3, 3)).copy(), np.ones(N, bool),
-                       hand_direction(az, el), roll.copy())
+        return Targets(
+            p.copy(),
+            np.broadcast_to(np.eye(3), (N, 3, 3)).copy(),
+            np.ones(N, bool),
+            hand_direction(az, el),
+            roll.copy(),
+        )
 
     @staticmethod
     def concat(parts: list[Targets]) -> Targets:

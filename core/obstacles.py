@@ -22,7 +22,9 @@ def _point(x: ArrayLike, name: str, oid: str) -> Array:
     a = np.asarray(x, dtype=np.float64)
     if a.shape != (3,) or not np.all(np.isfinite(a)):
         raise InputError(
-            f"obstacle '{oid}': {name} must be 3 finite numbers", field=name, value=np.asarray(x).tolist()
+            f"obstacle '{oid}': {name} must be 3 finite numbers",
+            field=name,
+            value=np.asarray(x).tolist(),
         )
     a = a.copy()
     a.setflags(write=False)
@@ -77,13 +79,19 @@ class Box:
         object.__setattr__(self, "center", _point(self.center, "center", self.id))
         size = _point(self.size, "size", self.id)
         if not np.all(size > 0):
-            raise InputError(f"obstacle '{self.id}': size must be > 0", field="size",
-                             value=size.tolist())
+            raise InputError(
+                f"obstacle '{self.id}': size must be > 0", field="size", value=size.tolist()
+            )
         object.__setattr__(self, "size", size)
         R = np.asarray(self.rotation, dtype=np.float64)
-        if R.shape != (3, 3) or not np.all(np.isfinite(R)) or np.abs(R.T @ R - np.eye(3)).max() > 1e-6:
-            raise InputError(f"obstacle '{self.id}': rotation must be a rotation matrix",
-                             field="orientation")
+        if (
+            R.shape != (3, 3)
+            or not np.all(np.isfinite(R))
+            or np.abs(R.T @ R - np.eye(3)).max() > 1e-6
+        ):
+            raise InputError(
+                f"obstacle '{self.id}': rotation must be a rotation matrix", field="orientation"
+            )
         R = R.copy()
         R.setflags(write=False)
         object.__setattr__(self, "rotation", R)

@@ -77,7 +77,7 @@ ARM_JOINTS = tuple(_LIMITS_DEG)[2:]
 _EX, _EY, _EZ = np.eye(3)
 
 
-def _cylinder(mass: float, a: Array, b: Array, radius: float) -> Link | tuple[Array, Array]:
+def _cylinder(mass: float, a: Array, b: Array, radius: float) -> tuple[Array, Array]:
     axis = b - a
     L = float(np.linalg.norm(axis))
     u = axis / L if L > 0 else _EY
@@ -116,8 +116,12 @@ def _arm_chain(
         links.append(link)
 
     if body:
-        add("trunk", _EZ, np.zeros(3),
-            _link("trunk_link", 12.0, np.zeros(3), np.array([0, 0, z]), 0.10))
+        add(
+            "trunk",
+            _EZ,
+            np.zeros(3),
+            _link("trunk_link", 12.0, np.zeros(3), np.array([0, 0, z]), 0.10),
+        )
         add("shoulder", _EX, p2, _link("shoulder_link", 2.0, p2, S0, 0.06))
     add("shoulder_roll", _EY, S0, _link("shoulder_roll_link", 0.4, S0, S0, 0.06))
     add("shoulder_pitch", _EZ, S0, _link("shoulder_pitch_link", 0.4, S0, S0, 0.06))

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from core.arm import SINGULAR_SIN, ArmGeometry, Circle
+from core.arm import SINGULAR_SIN, Circle
 from core.geometry import (
     point_box_distance,
     point_segment_distance,
@@ -36,10 +36,10 @@ __all__ = [
     "affine_arm",
     "joints_at",
     "limit_candidates",
-    "obstacle_clearance",
     "obstacle_boundaries",
-    "wrist_sector",
+    "obstacle_clearance",
     "sphere_elbow_sector",
+    "wrist_sector",
 ]
 
 Array = NDArray[np.float64]
@@ -66,8 +66,15 @@ class AffineArm:
 
 def aff_rows(aff: AffineArm, rows: slice | NDArray[np.intp]) -> AffineArm:
     """The affine forms of a subset of the targets."""
-    return AffineArm(aff.P[rows], aff.Q[rows], aff.K[rows], aff.Cw[rows], aff.Aw[rows],
-                     aff.Bw[rows], aff.th6[rows])
+    return AffineArm(
+        aff.P[rows],
+        aff.Q[rows],
+        aff.K[rows],
+        aff.Cw[rows],
+        aff.Aw[rows],
+        aff.Bw[rows],
+        aff.th6[rows],
+    )
 
 
 def _hat(n: Array) -> Array:
@@ -129,10 +136,12 @@ def joints_at(
     s4 = np.sqrt(np.clip(1.0 - m11 * m11, 0.0, None))
     pv = np.zeros((alpha.shape[0], 7)) if prev is None else prev
     sing4 = s4 < SINGULAR_SIN
-    th3 = np.arctan2(shoulder * _entry(P, Q, K, 2, 1, ca, sa),
-                     -shoulder * _entry(P, Q, K, 0, 1, ca, sa))
-    th5 = np.arctan2(shoulder * _entry(P, Q, K, 1, 2, ca, sa),
-                     shoulder * _entry(P, Q, K, 1, 0, ca, sa))
+    th3 = np.arctan2(
+        shoulder * _entry(P, Q, K, 2, 1, ca, sa), -shoulder * _entry(P, Q, K, 0, 1, ca, sa)
+    )
+    th5 = np.arctan2(
+        shoulder * _entry(P, Q, K, 1, 2, ca, sa), shoulder * _entry(P, Q, K, 1, 0, ca, sa)
+    )
     if np.any(sing4):
         p3 = np.broadcast_to(pv[:, 0, None], alpha.shape)
         s35 = np.arctan2(_entry(P, Q, K, 0, 2, ca, sa), _entry(P, Q, K, 0, 0, ca, sa))
@@ -184,7 +193,7 @@ def limit_candidates(
     Spurious roots (th = lim + pi) are harmless: arcs are classified at their middle.
     Roots do not depend on the shoulder and wrist signs.
     """
-    out = []
+    out: list[Array] = []
     P, Q, K = aff.P, aff.Q, aff.K
     C, A, B = aff.Cw, aff.Aw, aff.Bw
     for lim in limits[1]:  # th4 cosine type
@@ -229,8 +238,9 @@ class ArmBodies:
 def _points(c: Circle, R_sh: Array, p_sh: Array, alpha: Array) -> tuple[Array, Array, Array]:
     """S, E(alpha), W in the base frame: ``(N, 1, 3)``, ``(N, K, 3)``, ``(N, 1, 3)``."""
     ca, sa = np.cos(alpha)[..., None], np.sin(alpha)[..., None]
-    E_sh = (c.a_c[:, None, None] * c.n[:, None, :]
-            + c.r[:, None, None] * (ca * c.u[:, None, :] + sa * c.v[:, None, :]))
+    E_sh = c.a_c[:, None, None] * c.n[:, None, :] + c.r[:, None, None] * (
+        ca * c.u[:, None, :] + sa * c.v[:, None, :]
+    )
     E = np.einsum("nij,nkj->nki", R_sh, E_sh) + p_sh[:, None, :]
     W = (np.einsum("nij,nj->ni", R_sh, c.wrist) + p_sh)[:, None, :]
     return p_sh[:, None, :], E, W
@@ -355,11 +365,20 @@ def _clearance_rows(
     margin: float,
 ) -> Array:
     sub = Circle(
-        c.wrist[rows], c.d[rows], c.n[rows], c.a_c[rows], c.r[rows], c.u[rows], c.v[rows],
-        c.reach[rows], c.reference_margin[rows], c.hand[rows],
+        c.wrist[rows],
+        c.d[rows],
+        c.n[rows],
+        c.a_c[rows],
+        c.r[rows],
+        c.u[rows],
+        c.v[rows],
+        c.reach[rows],
+        c.reference_margin[rows],
+        c.hand[rows],
     )
-    return obstacle_clearance(obstacle, bodies, sub, R_sh[rows], p_sh[rows], alpha[:, None],
-                              margin)[:, 0]
+    return obstacle_clearance(
+        obstacle, bodies, sub, R_sh[rows], p_sh[rows], alpha[:, None], margin
+    )[:, 0]
 
 
 def wrist_sector(c: Circle, lf: float, lh: float, bend_max: float) -> tuple[Array, Array]:
@@ -385,8 +404,9 @@ def wrist_sector(c: Circle, lf: float, lh: float, bend_max: float) -> tuple[Arra
     return kappa, delta
 
 
-def sphere_elbow_sector(c: Circle, R_sh: Array, p_sh: Array, center: Array,
-                        r_eff: float) -> tuple[Array, Array]:
+def sphere_elbow_sector(
+    c: Circle, R_sh: Array, p_sh: Array, center: Array, r_eff: float
+) -> tuple[Array, Array]:
     """Exact sector of a sphere (centre ``(3,)`` in S, effective radius [m]) around the elbow
     point (spec 7.2): ``(kappa, delta)`` ``(N,)`` [rad]."""
     o = np.einsum("nji,nj->ni", R_sh, center - p_sh)

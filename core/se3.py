@@ -123,9 +123,10 @@ def twist_exp(xi: ArrayLike, theta: ArrayLike) -> Array:
     W = hat(w)
     R = np.eye(3) + np.sin(th) * W + (1.0 - np.cos(th)) * (W @ W)
     wv = np.cross(w, v)
-    p = np.einsum("...ij,...j->...i", np.eye(3) - R, wv) + w * np.einsum("...i,...i->...", w, v)[
-        ..., None
-    ] * th[..., 0]
+    p = (
+        np.einsum("...ij,...j->...i", np.eye(3) - R, wv)
+        + w * np.einsum("...i,...i->...", w, v)[..., None] * th[..., 0]
+    )
     revolute = np.linalg.norm(w, axis=-1) > 0.5
     p = np.where(revolute[..., None], p, v * th[..., 0])
     return transform(R, p)
@@ -186,7 +187,9 @@ def quat_from_matrix(R: ArrayLike) -> Array:
     d, e, f = R[..., 0, 1] + R[..., 1, 0], R[..., 0, 2] + R[..., 2, 0], R[..., 1, 2] + R[..., 2, 1]
     diag = np.stack([tr, m00, m11, m22], axis=-1)
     k = np.argmax(diag, axis=-1)
-    t = np.sqrt(np.maximum(1.0 + 2.0 * np.take_along_axis(diag, k[..., None], -1)[..., 0] - tr, 1e-300))
+    t = np.sqrt(
+        np.maximum(1.0 + 2.0 * np.take_along_axis(diag, k[..., None], -1)[..., 0] - tr, 1e-300)
+    )
     h, s = 0.5 * t, 0.5 / t
     cands = np.stack(
         [

@@ -1,0 +1,416 @@
+"""``POST /v1/ik``: targets, redundancy options, the bulk parser, and the response.
+
+A request of tens of thousands of targets is checked with numpy in bulk; any doubt sends
+the whole body through the pydantic models, which give the exact field path of the error.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, Discriminator, Field, Tag, model_validator
+
+from api_schemas.bulk import numeric_array
+from api_schemas.common import (
+    MAX_ABS_ANGLE,
+    MAX_ABS_LENGTH,
+    UNIT_TOLERANCE,
+    Angle,
+    Interval,
+    Provenance,
+    Quaternion,
+    Vec3,
+    WireModel,
+    validate_model,
+)
+from api_schemas.errors import FieldError, LimitError
+from api_schemas.obstacles import MAX_OBSTACLES, ObstacleModel, obstacles_to_core
+from api_schemas.robots import RobotRef
+from core.chain import Chain
+from core.errors import ChainError
+from core.ik_types import IKResult, Targets
+from core.presets import DEFAULT_WRIST_BEND
+
+__all__ = [
+    "Approach",
+    "IKCall",
+    "IKOptions",
+    "IKQuery",
+    "IKRequest",
+    "IKResponse",
+    "IKResultOut",
+    "PoseTarget",
+    "Target5D",
+    "ik_call",
+    "ik_results",
+    "parse_ik_request",
+]
+
+Array = NDArray[np.float64]
+
+PerTarget = Angle | Annotated[list[Angle], Field(min_length=1)]
+
+
+class PoseTarget(WireModel):
+    """A full 6-D tool target."""
+
+    position: Vec3 = Field(description="tool point [m] in the base frame")
+    orientation: Quaternion
+
+
+class Approach(WireModel):
+    """The hand direction of a 5-D target, in the base frame."""
+
+    azimuth: Angle = Field(description="phi_h [rad], from +x toward +y")
+    elevation: Annotated[Angle, Field(ge=-math.pi / 2, le=math.pi / 2)] = Field(
+        description="theta_h [rad], positive up, in [-pi/2, pi/2]"
+    )
+
+
+class Target5D(WireModel):
+    """The paper's 5-D target: tool point, hand direction, optional hand roll."""
+
+    position: Vec3 = Field(description="tool point [m] in the base frame")
+    approach: Approach
+    hand_roll: Angle = Field(default=0.0, description="hand roll th9 [rad]")
+
+
+def _target_kind(value: Any) -> str:
+    return "Target5D" if isinstance(value, dict) and "approach" in value else "PoseTarget"
+
+
+Target = Annotated[
+    Annotated[PoseTarget, Tag("PoseTarget")] | Annotated[Target5D, Tag("Target5D")],
+    Discriminator(_target_kind),
+]
+
+
+class IKOptions(WireModel):
+    """Every IK request field but the targets."""
+
+    robot: RobotRef = "mrobot9"
+    trunk: PerTarget | None = Field(
+        default=None,
+        description="trunk rotation theta1 [rad]: one number for all targets or one per "
+        "target; omitted: atan2(W_y, W_x) of the target wrist centre (shoulder line "
+        "orthogonal to the target), clipped to the limits, or the nearest trunk angle from "
+        "which the wrist is in reach; the angle used is reported per result",
+    )
+    shoulder: PerTarget | None = Field(
+        default=None,
+        description="shoulder elevation theta2 [rad], like trunk; omitted: the centre of "
+        "the shoulder joint's range (0 for mrobot9, 30 deg for justin9)",
+    )
+    alpha: PerTarget | None = Field(
+        default=None,
+        description="elbow redundancy angle [rad]; omitted: chosen by alpha_policy",
+    )
+    alpha_policy: Literal["max_margin", "nearest", "preferred"] = Field(
+        default="max_margin",
+        description="max_margin: centre of the widest feasible interval; nearest: closest to "
+        "the seed's alpha (needs seed); preferred: closest to preferred_alpha",
+    )
+    preferred_alpha: Angle = Field(
+        default=0.0, description="[rad], used by alpha_policy 'preferred'"
+    )
+    seed: (
+        Annotated[list[Angle], Field(min_length=1)]
+        | Annotated[list[Annotated[list[Angle], Field(min_length=1)]], Field(min_length=1)]
+        | None
+    ) = Field(
+        default=None,
+        description="joint vector (or one per target): solutions are ordered by L-infinity "
+        "joint distance to it",
+    )
+    max_joint_step: (
+        Annotated[float, Field(strict=True, gt=0.0, le=MAX_ABS_ANGLE, allow_inf_nan=False)] | None
+    ) = Field(
+        default=None,
+        description="[rad] drop solutions farther than this from seed (L-infinity); an empty "
+        "list then means the motion cannot continue smoothly",
+    )
+    obstacles: list[ObstacleModel] = Field(
+        default_factory=list,
+        max_length=MAX_OBSTACLES,
+        description="obstacles near the arm; they forbid alpha sectors",
+    )
+    branches: Literal["best", "all"] = Field(
+        default="best", description="best: one solution; all: every valid branch at that alpha"
+    )
+    joint_limits: list[Interval] | None = Field(
+        default=None, description="override of the robot's limits, one [lo, hi] per joint"
+    )
+    wrist_bend: (
+        Annotated[float, Field(strict=True, gt=0.0, le=math.pi, allow_inf_nan=False)] | None
+    ) = Field(
+        default=DEFAULT_WRIST_BEND,
+        description="bound on the wrist bend |th8| [rad] (default 80 deg); null: no bound",
+    )
+    random_seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = Field(
+        default=0, description="seed of the numerical solver's restarts (results are reproducible)"
+    )
+
+    @model_validator(mode="after")
+    def _needs_seed(self) -> IKOptions:
+        if self.seed is None:
+            if self.max_joint_step is not None:
+                raise ValueError("max_joint_step needs a seed")
+            if self.alpha_policy == "nearest" and self.alpha is None:
+                raise ValueError("alpha_policy 'nearest' needs a seed")
+        return self
+
+
+class IKRequest(IKOptions):
+    """Batch IK with redundancy control and constraints."""
+
+    targets: list[Target] = Field(min_length=1, description="tool targets: 6-D poses or 5-D")
+
+
+class BranchOut(BaseModel):
+    """Signs of the shoulder (th4), elbow (th6) and wrist (th8) choices."""
+
+    shoulder: int
+    elbow: int
+    wrist: int
+
+
+class SolutionOut(BaseModel):
+    """One joint solution meeting every constraint."""
+
+    joints: list[float] = Field(description="joint vector [rad]")
+    alpha: float | None = Field(
+        description="[rad]; null where undefined (stretched arm, numerical solver)"
+    )
+    branch: BranchOut | None = Field(description="null for a numerical solution")
+    position_error: float = Field(description="[m]")
+    orientation_error: float = Field(description="[rad]")
+    alpha_feasible: list[list[float]] = Field(description="this branch's feasible intervals")
+
+
+class SectorOut(BaseModel):
+    """A forbidden alpha interval and what forbids it."""
+
+    source: str = Field(
+        description="joint:<name>:lower|upper, joint:<name>, wrist_bend, obstacle:<id>"
+    )
+    interval: list[float] = Field(description="[lo, hi] [rad], lo < hi, hi may exceed pi")
+
+
+class IKResultOut(BaseModel):
+    """IK outcome for one target."""
+
+    status: Literal["ok", "unreachable", "infeasible"]
+    solutions: list[SolutionOut]
+    alpha_feasible: list[list[float]]
+    alpha_forbidden: list[SectorOut]
+    message: str
+    trunk: float | None = Field(description="trunk angle used [rad] (null: no trunk)")
+    shoulder: float | None = Field(description="shoulder angle used [rad] (null: none)")
+
+
+class IKResponse(BaseModel):
+    """One result per target, in order, and provenance."""
+
+    results: list[IKResultOut]
+    provenance: Provenance
+
+
+@dataclass(frozen=True)
+class IKQuery:
+    """A parsed IK request: the options and the targets in core form."""
+
+    options: IKOptions
+    targets: Targets
+
+
+@dataclass(frozen=True)
+class IKCall:
+    """Arguments of :func:`core.ik.solve`, checked against the robot."""
+
+    chain: Chain
+    targets: Targets
+    kwargs: dict[str, Any]
+
+
+def parse_ik_request(data: Any, *, max_targets: int) -> IKQuery:
+    """Validate a decoded IK body; raises :class:`InvalidRequestError` or :class:`LimitError`."""
+    raw = data.get("targets") if isinstance(data, dict) else None
+    if isinstance(raw, list) and len(raw) > max_targets:
+        raise LimitError("targets", len(raw), max_targets, setting="MROBOT_MAX_TARGETS")
+    targets = _targets_bulk(raw) if isinstance(raw, list) and raw else None
+    if targets is None or not isinstance(data, dict):
+        req = validate_model(IKRequest, data)
+        return IKQuery(req, _targets_from_models(req.targets))
+    options = validate_model(IKOptions, {k: v for k, v in data.items() if k != "targets"})
+    return IKQuery(options, targets)
+
+
+def _targets_bulk(raw: list[Any]) -> Targets | None:
+    try:
+        positions = [t["position"] for t in raw]
+        orientations = [t.get("orientation") for t in raw]
+    except (TypeError, KeyError, AttributeError):
+        return None
+    p = numeric_array(positions, (3,), MAX_ABS_LENGTH)
+    if p is None:
+        return None
+    if all(len(t) == 2 for t in raw) and None not in orientations:
+        q = _unit_quaternions(orientations)
+        return None if q is None else Targets.from_position_quat(p, q)
+    return _mixed_bulk(raw, p, orientations)
+
+
+def _unit_quaternions(raw: list[Any]) -> Array | None:
+    q = numeric_array(raw, (4,), 2.0)
+    if q is None:
+        return None
+    norm = np.linalg.norm(q, axis=1)
+    if not (np.abs(norm - 1.0) <= UNIT_TOLERANCE).all():
+        return None
+    unit: Array = q / norm[:, None]
+    return unit
+
+
+_POSE_KEYS = frozenset({"position", "orientation"})
+_FIVE_D_KEYS = (
+    frozenset({"position", "approach"}),
+    frozenset({"position", "approach", "hand_roll"}),
+)
+_APPROACH_KEYS = frozenset({"azimuth", "elevation"})
+
+
+def _mixed_bulk(raw: list[Any], p: Array, orientations: list[Any]) -> Targets | None:
+    keys = [frozenset(t) for t in raw]
+    six = np.array([k == _POSE_KEYS for k in keys])
+    five = [i for i, k in enumerate(keys) if k in _FIVE_D_KEYS]
+    if int(six.sum()) + len(five) != len(raw):
+        return None
+    approaches = [raw[i]["approach"] for i in five]
+    if not all(isinstance(a, dict) and a.keys() == _APPROACH_KEYS for a in approaches):
+        return None
+    angles = numeric_array(
+        [
+            [a["azimuth"], a["elevation"], raw[i].get("hand_roll", 0.0)]
+            for a, i in zip(approaches, five, strict=True)
+        ],
+        (3,),
+        MAX_ABS_ANGLE,
+    )
+    if angles is None or not (np.abs(angles[:, 1]) <= math.pi / 2).all():
+        return None
+    parts: list[Targets] = []
+    if six.any():
+        q = _unit_quaternions([o for o, s in zip(orientations, six, strict=True) if s])
+        if q is None:
+            return None
+        parts.append(Targets.from_position_quat(p[six], q))
+    idx5 = np.array(five, dtype=np.intp)
+    parts.append(Targets.from_5d(p[idx5], angles[:, 0], angles[:, 1], angles[:, 2]))
+    order = np.concatenate([np.flatnonzero(six), idx5])
+    return _reorder(Targets.concat(parts), order)
+
+
+def _reorder(t: Targets, order: NDArray[np.intp]) -> Targets:
+    inv = np.empty_like(order)
+    inv[order] = np.arange(order.size)
+    return Targets(t.position[inv], t.rotation[inv], t.five_d[inv], t.hand[inv], t.hand_roll[inv])
+
+
+def _targets_from_models(targets: Sequence[PoseTarget | Target5D]) -> Targets:
+    parts: list[Targets] = []
+    for t in targets:
+        if isinstance(t, PoseTarget):
+            parts.append(Targets.from_position_quat([t.position], [t.orientation]))
+        else:
+            parts.append(
+                Targets.from_5d(
+                    [t.position], [t.approach.azimuth], [t.approach.elevation], [t.hand_roll]
+                )
+            )
+    return Targets.concat(parts)
+
+
+def _per_target(value: float | list[float] | None, n: int, field: str) -> Any:
+    if isinstance(value, list):
+        if len(value) != n:
+            raise FieldError((field,), f"{field} has {len(value)} values for {n} targets")
+        return np.array(value, dtype=np.float64)
+    return value
+
+
+def ik_call(query: IKQuery, chain: Chain) -> IKCall:
+    """Check the options against ``chain`` and build the arguments of ``core.ik.solve``."""
+    o = query.options
+    n_targets = len(query.targets)
+    if o.joint_limits is not None:
+        if len(o.joint_limits) != chain.dof:
+            raise FieldError(
+                ("joint_limits",),
+                f"'{chain.name}' has {chain.dof} joints ({', '.join(chain.joint_names)}), "
+                f"got {len(o.joint_limits)} limits",
+            )
+        try:
+            chain = chain.with_limits(o.joint_limits)
+        except ChainError as exc:
+            index = chain.joint_names.index(exc.joint) if exc.joint in chain.joint_names else 0
+            raise FieldError(("joint_limits", index), str(exc)) from None
+    kwargs: dict[str, Any] = {
+        "trunk": _per_target(o.trunk, n_targets, "trunk"),
+        "shoulder": _per_target(o.shoulder, n_targets, "shoulder"),
+        "alpha": _per_target(o.alpha, n_targets, "alpha"),
+        "alpha_policy": o.alpha_policy,
+        "preferred_alpha": o.preferred_alpha,
+        "max_joint_step": o.max_joint_step,
+        "obstacles": obstacles_to_core(o.obstacles),
+        "branches": o.branches,
+        "wrist_bend": o.wrist_bend,
+        "rng": np.random.default_rng(o.random_seed),
+    }
+    if o.seed is not None:
+        seed = np.array(o.seed, dtype=np.float64) if _rectangular(o.seed) else None
+        if (
+            seed is None
+            or seed.shape[-1] != chain.dof
+            or (seed.ndim == 2 and seed.shape[0] != n_targets)
+        ):
+            raise FieldError(
+                ("seed",),
+                f"seed must be {chain.dof} joint values or {n_targets} rows of them",
+            )
+        kwargs["seed"] = seed
+    return IKCall(chain, query.targets, kwargs)
+
+
+def _rectangular(seed: list[float] | list[list[float]]) -> bool:
+    if seed and isinstance(seed[0], list):
+        return len({len(r) for r in seed if isinstance(r, list)}) == 1
+    return True
+
+
+def ik_results(results: Sequence[IKResult]) -> list[dict[str, Any]]:
+    """Results ready for the orjson encoder (one dict per target).
+
+    The status enum, the solutions and their branches are left to orjson, which encodes
+    str enums by value and dataclasses field by field: :class:`~core.ik_types.IKSolution`
+    and :class:`~core.ik_types.Branch` have exactly the wire fields of
+    :class:`SolutionOut` and :class:`BranchOut` (a test pins this). NaN becomes null.
+    """
+    return [
+        {
+            "status": r.status,
+            "solutions": r.solutions,
+            "alpha_feasible": r.alpha_feasible,
+            "alpha_forbidden": [
+                {"source": s.source, "interval": (s.lo, s.hi)} for s in r.alpha_forbidden
+            ],
+            "message": r.message,
+            "trunk": r.trunk,
+            "shoulder": r.shoulder,
+        }
+        for r in results
+    ]

@@ -1,0 +1,236 @@
+# ruff: noqa: E402
+"""HTTP benchmark of a real `mrobot serve`: probe vs one-target IK latency, and a 20 000-target IK.
+
+Starts the server on a free loopback port, loads it with `wrk` when installed (Debian package
+`wrk`) or with a bounded Python client otherwise, and prints a markdown table. Every loop is
+bounded in count and time and talks to 127.0.0.1 only.
+
+    .venv/bin/python bench/http.py [--duration 5] [--connections 1 8] [--batch 20000]
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+# Run as a script, this file's folder comes first on sys.path and this module would shadow
+# the standard library's `http` package (httpx needs it): put the project root there instead.
+_HERE = Path(__file__).resolve().parent
+sys.path[:] = [str(_HERE.parent)] + [p for p in sys.path if Path(p or ".").resolve() != _HERE]
+
+import argparse
+import os
+import re
+import shutil
+import socket
+import statistics
+import subprocess
+import tempfile
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import httpx
+import numpy as np
+import orjson
+
+from core.fk import fk
+from core.presets import preset
+from core.se3 import quat_from_matrix
+
+ROOT = Path(__file__).resolve().parents[1]
+ONE_TARGET = {"targets": [{"position": [0.35, 0.55, 0.45], "orientation": [0.0, 0.0, 0.0, 1.0]}]}
+
+
+def free_port() -> int:
+    """A free TCP port on 127.0.0.1."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextmanager
+def server(workers: int) -> Iterator[str]:
+    """A running `mrobot serve --no-worker` on a free port; yields its base URL."""
+    port = free_port()
+    script = Path(sys.executable).with_name("mrobot")
+    cmd = [str(script)] if script.exists() else [sys.executable, "-m", "service.cli"]
+    cmd += ["serve", "--port", str(port), "--workers", str(workers), "--no-worker"]
+    data = tempfile.mkdtemp(prefix="mrobot-bench-")
+    env = {**os.environ, "MROBOT_DATA_DIR": data, "MROBOT_LOG_LEVEL": "warning"}
+    env.pop("MROBOT_API_TOKEN", None)
+    proc = subprocess.Popen(cmd, env=env, cwd=ROOT)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if time.monotonic() > deadline or proc.poll() is not None:
+                raise RuntimeError("mrobot serve did not start")
+            time.sleep(0.1)
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        shutil.rmtree(data, ignore_errors=True)
+
+
+_UNIT = {"us": 1e-3, "ms": 1.0, "s": 1e3}
+
+
+def _ms(text: str) -> float:
+    m = re.fullmatch(r"([\d.]+)(us|ms|s)", text)
+    if m is None:
+        raise ValueError(f"cannot read wrk latency {text!r}")
+    return float(m.group(1)) * _UNIT[m.group(2)]
+
+
+def run_wrk(url: str, path: str, body: bytes | None, connections: int, seconds: float) -> dict:
+    """p50/p99 [ms] and requests/s from wrk (POST with a JSON body when ``body`` is given)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = ["wrk", "-t1", f"-c{connections}", f"-d{max(1, round(seconds))}s", "--latency"]
+        if body is not None:
+            script = Path(tmp) / "post.lua"
+            script.write_text(
+                'wrk.method = "POST"\n'
+                f"wrk.body = {lua_string(body)}\n"
+                'wrk.headers["Content-Type"] = "application/json"\n'
+            )
+            cmd += ["-s", str(script)]
+        out = subprocess.run(
+            [*cmd, url + path], capture_output=True, text=True, check=True, timeout=seconds + 30
+        ).stdout
+    lat = dict(re.findall(r"^\s+(50|99)%\s+(\S+)", out, re.M))
+    rps = float(re.search(r"Requests/sec:\s+([\d.]+)", out).group(1))
+    non2xx = re.search(r"Non-2xx or 3xx responses:\s+(\d+)", out)
+    return {
+        "p50": _ms(lat["50"]),
+        "p99": _ms(lat["99"]),
+        "rps": rps,
+        "errors": int(non2xx.group(1)) if non2xx else 0,
+    }
+
+
+def lua_string(body: bytes) -> str:
+    """``body`` as a Lua long string literal."""
+    text = body.decode()
+    level = "=" * 3
+    return f"[{level}[{text}]{level}]"
+
+
+def run_python(url: str, path: str, body: bytes | None, connections: int, seconds: float) -> dict:
+    """Fallback load client: sequential keep-alive requests (``connections`` is ignored)."""
+    times: list[float] = []
+    with httpx.Client(base_url=url) as c:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and len(times) < 200_000:
+            t = time.perf_counter()
+            r = (
+                c.post(path, content=body, headers={"content-type": "application/json"})
+                if body is not None
+                else c.get(path)
+            )
+            times.append(time.perf_counter() - t)
+            r.raise_for_status()
+    ms = np.array(times) * 1e3
+    return {
+        "p50": float(np.percentile(ms, 50)),
+        "p99": float(np.percentile(ms, 99)),
+        "rps": len(times) / seconds,
+        "errors": 0,
+    }
+
+
+def batch_body(n: int, seed: int = 0) -> bytes:
+    """An IK request of ``n`` reachable 6-D targets for mrobot9."""
+    chain = preset("mrobot9")
+    rng = np.random.default_rng(seed)
+    lo, hi = chain.limits[:, 0], chain.limits[:, 1]
+    q = rng.uniform(lo + 0.2 * (hi - lo), hi - 0.2 * (hi - lo), (n, chain.dof))
+    T = fk(chain, q)
+    P = T[:, :3, 3].tolist()
+    Q = quat_from_matrix(T[:, :3, :3]).tolist()
+    targets = [{"position": p, "orientation": o} for p, o in zip(P, Q, strict=True)]
+    return orjson.dumps({"targets": targets, "branches": "best"})
+
+
+def run_batch(url: str, n: int, repeats: int) -> dict:
+    """Wall time of one n-target IK request, client JSON encoding and decoding included."""
+    walls = []
+    size_in = size_out = 0
+    with httpx.Client(base_url=url, timeout=600) as c:
+        for i in range(repeats):
+            t = time.perf_counter()
+            body = batch_body(n, seed=i) if i else batch_body(n)
+            t_enc = time.perf_counter()
+            r = c.post("/v1/ik", content=body, headers={"content-type": "application/json"})
+            r.raise_for_status()
+            results = orjson.loads(r.content)["results"]
+            wall = time.perf_counter() - t
+            walls.append((wall, time.perf_counter() - t_enc))
+            size_in, size_out = len(body), len(r.content)
+            if len(results) != n:
+                raise RuntimeError("wrong number of results")
+    wall = statistics.median(w for w, _ in walls)
+    http = statistics.median(h for _, h in walls)
+    return {"wall": wall, "http": http, "bytes_in": size_in, "bytes_out": size_out}
+
+
+def main() -> None:
+    """Run the benchmark and print the table."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=5.0, help="seconds per wrk run")
+    ap.add_argument("--connections", type=int, nargs="+", default=[1, 8])
+    ap.add_argument("--batch", type=int, default=20_000, help="targets in the batch request")
+    ap.add_argument("--repeats", type=int, default=1, help="batch requests (median reported)")
+    ap.add_argument("--workers", type=int, default=1)
+    args = ap.parse_args()
+    loader = run_wrk if shutil.which("wrk") else run_python
+    one = orjson.dumps(ONE_TARGET)
+    rows = []
+    with server(args.workers) as url:
+        httpx.post(f"{url}/v1/ik", content=one).raise_for_status()
+        for c in args.connections:
+            h = loader(url, "/healthz", None, c, args.duration)
+            k = loader(url, "/v1/ik", one, c, args.duration)
+            rows.append((c, h, k))
+        batch = run_batch(url, args.batch, args.repeats) if args.batch else None
+    tool = "wrk" if loader is run_wrk else "python client"
+    print(
+        f"\nmrobot HTTP benchmark ({tool}, {args.workers} uvicorn worker(s), loopback, "
+        f"{args.duration:g} s per run)\n"
+    )
+    print("| connections | endpoint | p50 [ms] | p99 [ms] | requests/s | non-2xx | p50 / healthz |")
+    print("|---|---|---|---|---|---|---|")
+    for c, h, k in rows:
+        print(
+            f"| {c} | GET /healthz | {h['p50']:.3f} | {h['p99']:.3f} | {h['rps']:.0f} "
+            f"| {h['errors']} | 1.00 |"
+        )
+        print(
+            f"| {c} | POST /v1/ik (1 target) | {k['p50']:.3f} | {k['p99']:.3f} | "
+            f"{k['rps']:.0f} | {k['errors']} | {k['p50'] / h['p50']:.2f} |"
+        )
+    if batch:
+        n = args.batch
+        print(
+            "\n| batch IK (best branch) | targets | request [MB] | response [MB] | wall [s] "
+            "| targets/s end to end | targets/s excl. client request encoding |"
+        )
+        print("|---|---|---|---|---|---|---|")
+        print(
+            f"| POST /v1/ik | {n} | {batch['bytes_in'] / 1e6:.1f} | "
+            f"{batch['bytes_out'] / 1e6:.1f} | {batch['wall']:.3f} | {n / batch['wall']:.0f} "
+            f"| {n / batch['http']:.0f} |"
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,87 @@
+"""The FastAPI application factory."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import APIRouter, Depends, FastAPI
+
+from api_schemas.common import package_version
+from api_schemas.fk import FKRequest
+from api_schemas.ik import IKRequest
+from service.catalog import RobotCatalog
+from service.deps import require_token
+from service.errors import install_error_handlers
+from service.limits import BodySizeLimit
+from service.openapi import install_openapi
+from service.readiness import default_checks
+from service.routers import fk, health, ik, robots
+from service.settings import Settings
+
+__all__ = ["create_app"]
+
+log = logging.getLogger("mrobot.service")
+
+DESCRIPTION = """\
+Kinematics service for redundant arms (MRobot). Units: metres, radians, seconds.
+Poses are {"position": [x, y, z], "orientation": [qx, qy, qz, qw]}. When MROBOT_API_TOKEN
+is set, every /v1 route needs `Authorization: Bearer <token>`.
+"""
+
+
+def start_embedded_worker(app: FastAPI, settings: Settings) -> None:
+    """Hook for the embedded job consumer of ``mrobot serve`` (arrives with the jobs issue).
+
+    ``settings.embedded_worker`` is False under ``--no-worker``.
+    """
+    app.state.worker = None
+
+
+def stop_embedded_worker(app: FastAPI) -> None:
+    """Counterpart of :func:`start_embedded_worker`."""
+    app.state.worker = None
+
+
+@asynccontextmanager
+async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+    """Create the data dir, warm the preset catalog, start and stop the embedded worker."""
+    settings: Settings = app.state.settings
+    try:
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        log.warning("data dir %s is not usable: %s", settings.data_dir, exc)
+    catalog: RobotCatalog = app.state.catalog
+    for name in catalog.names:
+        catalog.content_hash(catalog.get(name))
+    if settings.embedded_worker:
+        start_embedded_worker(app, settings)
+    try:
+        yield
+    finally:
+        stop_embedded_worker(app)
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """Build the app; settings default to the ``MROBOT_*`` environment."""
+    settings = settings or Settings()
+    app = FastAPI(
+        title="mrobot",
+        version=package_version(),
+        description=DESCRIPTION,
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.catalog = RobotCatalog()
+    app.state.readiness_checks = default_checks()
+    install_error_handlers(app)
+    app.include_router(health.router)
+    v1 = APIRouter(prefix="/v1", dependencies=[Depends(require_token)])
+    v1.include_router(robots.router)
+    v1.include_router(fk.router)
+    v1.include_router(ik.router)
+    app.include_router(v1)
+    app.add_middleware(BodySizeLimit, max_body_bytes=settings.max_body_bytes)
+    install_openapi(app, [FKRequest, IKRequest])
+    return app

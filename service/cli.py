@@ -1,0 +1,150 @@
+"""The ``mrobot`` command: ``serve``, and server-less ``fk``, ``ik`` and ``robots``."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+from typing import BinaryIO
+
+from service.settings import ENV_HELP, Settings
+
+__all__ = ["main"]
+
+_EXIT_INPUT = 2
+
+
+def _serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    if args.workers is not None:
+        os.environ["MROBOT_WORKERS"] = str(args.workers)
+    if args.no_worker:
+        os.environ["MROBOT_EMBEDDED_WORKER"] = "false"
+    settings = Settings()
+    uvicorn.run(
+        "service.app:create_app",
+        factory=True,
+        host=args.host,
+        port=args.port,
+        workers=settings.workers,
+        loop="uvloop",
+        http="httptools",
+        log_level=settings.log_level,
+        access_log=args.access_log,
+    )
+    return 0
+
+
+def _read(source: str) -> bytes:
+    if source == "-":
+        stream: BinaryIO = sys.stdin.buffer
+        return stream.read()
+    with open(source, "rb") as fh:
+        return fh.read()
+
+
+def _compute(args: argparse.Namespace) -> int:
+    from api_schemas.errors import SchemaError
+    from core.errors import MRobotError
+    from service.catalog import RobotCatalog
+    from service.errors import BodyDecodeError, error_payload
+    from service.kinematics import collector_paused, forward_kinematics, inverse_kinematics
+    from service.responses import dump_json
+
+    settings = Settings()
+    try:
+        body = _read(args.request)
+    except OSError as exc:
+        sys.stderr.write(f"mrobot {args.command}: cannot read {args.request}: {exc}\n")
+        return _EXIT_INPUT
+    catalog = RobotCatalog()
+    try:
+        with collector_paused():
+            if args.command == "fk":
+                out = forward_kinematics(body, catalog=catalog, max_rows=settings.max_targets)
+            else:
+                out = inverse_kinematics(body, catalog=catalog, max_targets=settings.max_targets)
+    except (SchemaError, BodyDecodeError, MRobotError) as exc:
+        payload = error_payload(exc)
+        if payload is None:
+            raise
+        status, detail = payload
+        sys.stderr.buffer.write(dump_json({"status": status, **detail}, indent=args.indent))
+        sys.stderr.buffer.write(b"\n")
+        return _EXIT_INPUT
+    sys.stdout.buffer.write(dump_json(out, indent=args.indent))
+    sys.stdout.buffer.write(b"\n")
+    return 0
+
+
+def _robots(args: argparse.Namespace) -> int:
+    from service.catalog import RobotCatalog
+
+    catalog = RobotCatalog()
+    for name in catalog.names:
+        chain = catalog.get(name)
+        print(f"{name}\t{chain.dof}\t{chain.description}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``mrobot``."""
+    parser = argparse.ArgumentParser(
+        prog="mrobot",
+        description="Kinematics and experiment service for redundant robot arms.",
+        epilog=ENV_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    serve = sub.add_parser(
+        "serve",
+        help="run the HTTP API (uvicorn, uvloop, httptools)",
+        description="Run the HTTP API with uvicorn (uvloop event loop, httptools parser), "
+        "plus the embedded job consumer unless --no-worker.",
+        epilog=ENV_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    serve.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
+    serve.add_argument("--port", type=int, default=8000, help="TCP port (default 8000)")
+    serve.add_argument(
+        "--workers", type=int, default=None, help="worker processes (default MROBOT_WORKERS or 1)"
+    )
+    serve.add_argument(
+        "--no-worker", action="store_true", help="do not run the embedded job consumer (API only)"
+    )
+    serve.add_argument("--access-log", action="store_true", help="log every request")
+    serve.set_defaults(func=_serve)
+    for name, what in (("fk", "POST /v1/fk"), ("ik", "POST /v1/ik")):
+        cmd = sub.add_parser(
+            name,
+            help=f"compute {what} locally (no server)",
+            description=f"Read a {what} request body (JSON) from FILE or stdin and print the "
+            "response JSON; input errors go to stderr as JSON with exit status 2.",
+            epilog=ENV_HELP,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        cmd.add_argument(
+            "request",
+            nargs="?",
+            default="-",
+            metavar="FILE",
+            help="request JSON file ('-' or omitted: stdin)",
+        )
+        cmd.add_argument("--indent", action="store_true", help="pretty-print the JSON")
+        cmd.set_defaults(func=_compute)
+    robots = sub.add_parser("robots", help="list the preset robots (name, dof, description)")
+    robots.set_defaults(func=_robots)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``mrobot`` console script."""
+    args = build_parser().parse_args(argv)
+    code: int = args.func(args)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,111 @@
+"""FK and IK from a raw JSON body to a JSON-ready response: the one code path of the
+``/v1/fk`` and ``/v1/ik`` routes and of the ``mrobot fk`` / ``mrobot ik`` commands."""
+
+from __future__ import annotations
+
+import gc
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import orjson
+
+from api_schemas.common import provenance
+from api_schemas.fk import check_width, fk_response, parse_fk_request
+from api_schemas.ik import ik_call, ik_results, parse_ik_request
+from api_schemas.robots import resolve_robot
+from core import fk as core_fk
+from core import ik as core_ik
+from core.chain import Chain
+from service.catalog import RobotCatalog
+from service.errors import BodyDecodeError
+
+__all__ = ["FK_SOLVER", "decode_json", "forward_kinematics", "ik_tolerances", "inverse_kinematics"]
+
+FK_SOLVER = "product_of_exponentials"
+
+_FALLBACK_TOLERANCES = {
+    "position": 1e-9,
+    "orientation": 1e-9,
+    "reachability": 1e-12,
+    "singular": 1e-10,
+}
+
+
+@contextmanager
+def collector_paused() -> Iterator[None]:
+    """Pause the cyclic garbage collector around one batch (restored on exit).
+
+    A batch allocates hundreds of thousands of small containers, all alive until the
+    response is encoded; without the pause, repeated full collections traverse them
+    and triple the cost of decoding and encoding.
+    """
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
+def decode_json(body: bytes) -> Any:
+    """Decode a request body with orjson; raises :class:`BodyDecodeError` with the offset."""
+    try:
+        return orjson.loads(body)
+    except orjson.JSONDecodeError as exc:
+        raise BodyDecodeError(exc.msg, exc.pos) from None
+
+
+def ik_tolerances() -> dict[str, float]:
+    """The tolerances of :mod:`core.ik` (``core.ik.TOLERANCES`` when it defines them)."""
+    tol = getattr(core_ik, "TOLERANCES", None)
+    if isinstance(tol, dict):
+        return {str(k): float(v) for k, v in tol.items()}
+    return dict(_FALLBACK_TOLERANCES)
+
+
+def _provenance(
+    chain: Chain, catalog: RobotCatalog, solver: str, tolerances: dict[str, float]
+) -> dict[str, Any]:
+    return provenance(
+        robot=chain.name,
+        robot_hash=catalog.content_hash(chain),
+        solver=solver,
+        tolerances=tolerances,
+    )
+
+
+def forward_kinematics(body: bytes, *, catalog: RobotCatalog, max_rows: int) -> dict[str, Any]:
+    """``POST /v1/fk``: poses, optional link frames and Jacobians, provenance."""
+    query = parse_fk_request(decode_json(body), max_rows=max_rows)
+    chain = resolve_robot(query.options.robot, catalog.get)
+    check_width(chain, query.joints)
+    q = query.joints
+    links = core_fk.link_frames(chain, q) if query.options.links else None
+    jac = None
+    if query.options.jacobian == "spatial":
+        jac = core_fk.jacobian_spatial(chain, q)
+    elif query.options.jacobian == "body":
+        jac = core_fk.jacobian_body(chain, q)
+    return fk_response(
+        core_fk.fk(chain, q),
+        link_frames=links,
+        jacobians=jac,
+        provenance=_provenance(chain, catalog, FK_SOLVER, {}),
+    )
+
+
+def inverse_kinematics(body: bytes, *, catalog: RobotCatalog, max_targets: int) -> dict[str, Any]:
+    """``POST /v1/ik``: one result per target with status, solutions and alpha intervals."""
+    query = parse_ik_request(decode_json(body), max_targets=max_targets)
+    chain = resolve_robot(query.options.robot, catalog.get)
+    call = ik_call(query, chain)
+    results = core_ik.solve(call.chain, call.targets, **call.kwargs)
+    solvers = sorted({r.solver for r in results})
+    return {
+        "results": ik_results(results),
+        "provenance": _provenance(
+            call.chain, catalog, "+".join(solvers) or "closed_form", ik_tolerances()
+        ),
+    }

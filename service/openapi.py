@@ -1,0 +1,98 @@
+"""OpenAPI document: request bodies that are parsed in bulk still show their pydantic models.
+
+The FK and IK routes read the raw body (decoded by orjson, arrays checked with numpy), so
+FastAPI cannot see their models; :func:`json_request_body` names the model in the
+operation and :func:`install_openapi` adds the model schemas to the components.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.openapi.utils import get_openapi
+from pydantic import BaseModel
+from pydantic.json_schema import models_json_schema
+
+__all__ = ["COMMON_ERRORS", "install_openapi", "json_request_body"]
+
+_REF = "#/components/schemas/{model}"
+
+
+class Message(BaseModel):
+    """An error with a human-readable detail."""
+
+    detail: str
+
+
+class FieldIssue(BaseModel):
+    """One validation problem and its field path."""
+
+    type: str
+    loc: list[str | int]
+    msg: str
+    input: Any = None
+
+
+class ValidationProblem(BaseModel):
+    """Malformed or out-of-range input."""
+
+    detail: list[FieldIssue]
+
+
+COMMON_ERRORS: dict[int | str, dict[str, Any]] = {
+    401: {"model": Message, "description": "missing or wrong bearer token"},
+    404: {"model": Message, "description": "unknown robot (the detail lists the presets)"},
+    413: {
+        "model": Message,
+        "description": "request over MROBOT_MAX_BODY_BYTES or "
+        "MROBOT_MAX_TARGETS (the detail says the limit)",
+    },
+    422: {"model": ValidationProblem, "description": "malformed or out-of-range input"},
+}
+
+
+def json_request_body(model: type[BaseModel]) -> dict[str, Any]:
+    """``openapi_extra`` declaring a required JSON body of ``model``."""
+    return {
+        "requestBody": {
+            "required": True,
+            "content": {
+                "application/json": {"schema": {"$ref": _REF.format(model=model.__name__)}}
+            },
+        }
+    }
+
+
+def _without_defaults(schema: Any) -> Any:
+    if isinstance(schema, dict):
+        return {k: _without_defaults(v) for k, v in schema.items() if k != "default"}
+    if isinstance(schema, list):
+        return [_without_defaults(v) for v in schema]
+    return schema
+
+
+def install_openapi(app: FastAPI, request_models: Sequence[type[BaseModel]]) -> None:
+    """Generate the document once, with ``request_models`` (validation mode) in components."""
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is not None:
+            return app.openapi_schema
+        doc = get_openapi(
+            title=app.title,
+            version=app.version,
+            description=app.description,
+            routes=app.routes,
+        )
+        _, defs = models_json_schema([(m, "validation") for m in request_models], ref_template=_REF)
+        schemas = doc.setdefault("components", {}).setdefault("schemas", {})
+        for name, schema in defs.get("$defs", {}).items():
+            existing = schemas.get(name)
+            if existing is not None and _without_defaults(existing) != _without_defaults(schema):
+                raise RuntimeError(f"OpenAPI component '{name}' defined twice, differently")
+            schemas[name] = schema
+        app.openapi_schema = doc
+        return doc
+
+    app.openapi = openapi  # type: ignore[method-assign]

@@ -1,0 +1,37 @@
+"""JSON responses encoded by orjson, numpy arrays included (NaN and infinities become null)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import orjson
+from starlette.responses import Response
+
+__all__ = ["JSONBytesResponse", "dump_json"]
+
+_OPTIONS = orjson.OPT_SERIALIZE_NUMPY
+
+
+def _default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"cannot encode {type(obj).__name__} as JSON")
+
+
+def dump_json(content: Any, *, indent: bool = False) -> bytes:
+    """Encode ``content`` (dicts, lists, tuples, numpy arrays and scalars) as JSON bytes."""
+    options = _OPTIONS | orjson.OPT_INDENT_2 if indent else _OPTIONS
+    return orjson.dumps(content, default=_default, option=options)
+
+
+class JSONBytesResponse(Response):
+    """``application/json`` rendered with orjson in one call, no per-element Python work."""
+
+    media_type = "application/json"
+
+    def render(self, content: Any) -> bytes:
+        """Encode the content."""
+        return dump_json(content)

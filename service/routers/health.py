@@ -1,0 +1,59 @@
+"""Liveness and readiness probes (never behind the token)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from fastapi import APIRouter, Request
+from pydantic import BaseModel
+from starlette.responses import Response
+
+from service.deps import SettingsDep
+from service.readiness import ReadinessCheck
+from service.responses import JSONBytesResponse
+
+__all__ = ["router"]
+
+router = APIRouter(tags=["health"])
+
+
+class Health(BaseModel):
+    """Liveness."""
+
+    status: Literal["ok"]
+
+
+class CheckOut(BaseModel):
+    """One readiness check."""
+
+    ok: bool
+    detail: str
+
+
+class Readiness(BaseModel):
+    """Readiness: every check must pass."""
+
+    status: Literal["ok", "unavailable"]
+    checks: dict[str, CheckOut]
+
+
+_OK = b'{"status":"ok"}'
+
+
+@router.get("/healthz", response_model=Health)
+async def healthz() -> Response:
+    """Liveness: the process answers."""
+    return Response(_OK, media_type="application/json")
+
+
+@router.get("/readyz", response_model=Readiness, responses={503: {"model": Readiness}})
+def readyz(request: Request, settings: SettingsDep) -> JSONBytesResponse:
+    """Readiness: the data dir is writable (and, with the jobs, the queue is reachable)."""
+    checks: list[ReadinessCheck] = request.app.state.readiness_checks
+    results = [check(settings) for check in checks]
+    ok = all(c.ok for c in results)
+    body = {
+        "status": "ok" if ok else "unavailable",
+        "checks": {c.name: {"ok": c.ok, "detail": c.detail} for c in results},
+    }
+    return JSONBytesResponse(body, status_code=200 if ok else 503)

@@ -1,0 +1,52 @@
+"""HTTP tests of the request size limits (413 before parsing; the service stays healthy)."""
+
+from __future__ import annotations
+
+from core.presets import preset
+from tests.api_helpers import ClientFactory, pose_targets, reachable_q
+
+
+def test_declared_body_over_limit_is_413_before_parsing(make_client: ClientFactory):
+    """A Content-Length over the limit is refused with 413 even when the body is not JSON."""
+    c = make_client(max_body_bytes=4096)
+    r = c.post("/v1/ik", content=b"x" * 10_000, headers={"content-type": "application/json"})
+    assert r.status_code == 413
+    assert "4096" in r.json()["detail"]
+    assert c.get("/healthz").status_code == 200
+    ok = {"targets": pose_targets(preset("mrobot9"), reachable_q(n=1))}
+    assert c.post("/v1/ik", json=ok).status_code == 200
+
+
+def test_streamed_body_over_limit_is_413(make_client: ClientFactory):
+    """A chunked body without Content-Length is counted as it streams and refused at the limit."""
+    c = make_client(max_body_bytes=4096)
+    sent = []
+
+    def chunks():
+        for _ in range(100):
+            sent.append(1)
+            yield b"[" * 1024
+
+    r = c.post("/v1/fk", content=chunks(), headers={"content-type": "application/json"})
+    assert r.status_code == 413
+    assert "4096" in r.json()["detail"]
+    assert c.get("/healthz").status_code == 200
+
+
+def test_too_many_targets_is_413_with_limit(make_client: ClientFactory):
+    """More targets (or FK rows) than MROBOT_MAX_TARGETS is a 413 that names the limit."""
+    c = make_client(max_targets=10)
+    t = pose_targets(preset("mrobot9"), reachable_q(n=1))[0]
+    r = c.post("/v1/ik", json={"targets": [t] * 11})
+    assert r.status_code == 413
+    assert "10" in r.json()["detail"] and "MROBOT_MAX_TARGETS" in r.json()["detail"]
+    r = c.post("/v1/fk", json={"joints": [[0.0] * 9] * 11})
+    assert r.status_code == 413
+    assert c.post("/v1/ik", json={"targets": [t] * 10}).status_code == 200
+
+
+def test_bad_content_length_is_400(make_client: ClientFactory):
+    """A non-numeric Content-Length is a 400."""
+    c = make_client()
+    r = c.post("/v1/fk", content=b"{}", headers={"content-length": "abc"})
+    assert r.status_code in (400, 422)

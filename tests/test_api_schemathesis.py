@@ -1,0 +1,37 @@
+"""Schemathesis over every operation of the app's own OpenAPI: no 5xx for any input."""
+
+from __future__ import annotations
+
+import tempfile
+import warnings
+from pathlib import Path
+
+import schemathesis
+from hypothesis import HealthCheck, settings
+from schemathesis.checks import not_a_server_error
+
+from service.app import create_app
+from service.settings import Settings
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    APP = create_app(
+        Settings(
+            data_dir=Path(tempfile.mkdtemp(prefix="mrobot-st-")),
+            max_targets=8,
+            max_body_bytes=64 * 1024,
+        )
+    )
+
+schema = schemathesis.openapi.from_asgi("/openapi.json", APP)
+
+
+@schema.parametrize()
+@settings(
+    max_examples=30,
+    deadline=None,
+    suppress_health_check=list(HealthCheck),
+)
+def test_no_server_errors(case):
+    """Generated requests to every operation never get a 5xx."""
+    case.call_and_validate(checks=[not_a_server_error])

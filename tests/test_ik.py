@@ -1,0 +1,496 @@
+"""Closed-form IK of the S-R-S arm: spec vectors, branches, round trips, edge cases, policies."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.arm import alpha_of, arm_geometry, circle, shoulder_frame, solve_arm
+from core.chain import Chain
+from core.errors import InputError
+from core.fk import fk
+from core.ik import solve, solve_batch
+from core.ik_types import ALL_BRANCHES, IKStatus, Targets
+from core.presets import ArmLengths, justin9, mrobot7, mrobot9
+from core.se3 import wrap
+
+D = np.pi / 180
+WIDE = {
+    name: (-180.0, 180.0)
+    for name in [
+        "trunk",
+        "shoulder",
+        "shoulder_roll",
+        "shoulder_pitch",
+        "upper_arm_roll",
+        "elbow",
+        "forearm_roll",
+        "wrist_pitch",
+        "hand_roll",
+    ]
+}
+
+
+def wide9() -> Chain:
+    """mrobot9 with every joint free over (-pi, pi): every branch exists."""
+    return mrobot9(limits_deg=WIDE)
+
+
+def _sign_branch(q: np.ndarray) -> tuple[int, int, int]:
+    return tuple(int(np.sign(np.sin(q[k]))) for k in (3, 5, 7))  # type: ignore[return-value]
+
+
+@pytest.mark.parametrize(
+    "theta, branch",
+    [
+        ([10, -20, 30, 40, 50, 60, 70, 80, 90], (1, 1, 1)),
+        ([-30, 15, -60, 75, 20, 110, -45, -35, 120], (1, 1, -1)),
+        ([-75, 25, 5, -140, 95, 145, -170, 100, -20], (-1, 1, 1)),
+    ],
+)
+def test_ik_6d_vectors(theta, branch):
+    """IK of spec 12.2 returns theta exactly for its branch (beta, gamma, alpha as given)."""
+    chain = wide9()
+    q = np.array(theta) * D
+    g = arm_geometry(chain)
+    a, _ = alpha_of(g, q[None, 0], q[None, 1], q[None, 2:])
+    r = solve(
+        chain,
+        Targets.from_poses(fk(chain, q)),
+        trunk=q[0],
+        shoulder=q[1],
+        alpha=a,
+        branches="all",
+        wrist_bend=None,
+    )[0]
+    assert r.status is IKStatus.OK
+    assert len(r.solutions) == 8
+    sol = {(s.branch.shoulder, s.branch.elbow, s.branch.wrist): s for s in r.solutions}
+    assert np.abs(wrap(sol[branch].joints - q)).max() < 1e-9
+    for s in r.solutions:
+        assert s.position_error < 1e-12 and s.orientation_error < 1e-12
+
+
+@pytest.mark.parametrize(
+    "theta, branch, expect",
+    [
+        (
+            [-30, 15, -60, 75, 20, 110, -45, -35, 120],
+            (1, 1, 1),
+            [-30, 15, -60, 75, 20, 110, 135, 35, -60],
+        ),
+        (
+            [-75, 25, 5, -140, 95, 145, -170, 100, -20],
+            (1, 1, 1),
+            [-75, 25, -175, 140, -85, 145, -170, 100, -20],
+        ),
+        (
+            [-75, 25, 5, -140, 95, 145, -170, 100, -20],
+            (1, -1, 1),
+            [-75, 25, -175, 140, 95, -145, 10, 100, -20],
+        ),
+    ],
+)
+def test_ik_other_branches(theta, branch, expect):
+    """The other branches of spec 12.2 come out as printed."""
+    chain = wide9()
+    q = np.array(theta) * D
+    g = arm_geometry(chain)
+    a, _ = alpha_of(g, q[None, 0], q[None, 1], q[None, 2:])
+    r = solve(
+        chain,
+        Targets.from_poses(fk(chain, q)),
+        trunk=q[0],
+        shoulder=q[1],
+        alpha=a,
+        branches="all",
+        wrist_bend=None,
+    )[0]
+    sol = {(s.branch.shoulder, s.branch.elbow, s.branch.wrist): s for s in r.solutions}
+    assert np.abs(wrap(sol[branch].joints - np.array(expect) * D)).max() < 1e-6
+
+
+@pytest.mark.parametrize(
+    "alpha, expect, elbow",
+    [
+        (
+            0,
+            [0, 0, -112.1924, 70.0626, -129.8921, 123.1749, 126.1927, 105.5966, 0],
+            (0.1154, 0.33582, 0.11711),
+        ),
+        (
+            90,
+            [0, 0, -3.2576, 12.9558, -175.606, 123.1749, 91.7265, 29.3801, 0],
+            (-0.07275, 0.54173, 0.39586),
+        ),
+        (
+            180,
+            [0, 0, 114.5397, 68.2556, 129.0568, 123.1749, -100.2222, 52.1722, 0],
+            (0.12538, 0.3454, 0.67461),
+        ),
+    ],
+)
+def test_ik_5d_vectors(alpha, expect, elbow):
+    """The paper's 5-D target (position, approach azimuth/elevation, roll) gives spec 12.2."""
+    chain = wide9()
+    t = Targets.from_5d([0.45, 0.35, 0.25], -20 * D, -30 * D, 0.0)
+    r = solve(chain, t, trunk=0.0, shoulder=0.0, alpha=alpha * D, branches="all", wrist_bend=None)[
+        0
+    ]
+    sol = {(s.branch.shoulder, s.branch.elbow, s.branch.wrist): s for s in r.solutions}
+    q = sol[(1, 1, 1)].joints
+    assert np.abs(wrap(q - np.array(expect) * D)).max() < 1e-5
+    from core.fk import link_frames
+
+    assert np.abs(link_frames(chain, q)[5, :3, 3] - elbow).max() < 1e-5
+    assert sol[(1, 1, 1)].position_error < 1e-12
+    assert sol[(1, 1, 1)].orientation_error < 1e-12
+
+
+def test_eight_distinct_branches_same_pose():
+    """At a fixed alpha the 8 branches are distinct joint vectors with the same pose and elbow."""
+    chain = wide9()
+    rng = np.random.default_rng(5)
+    q = rng.uniform(-np.pi, np.pi, (200, 9))
+    q[:, 5] = rng.uniform(0.2, 2.8, 200) * rng.choice([-1, 1], 200)
+    T = fk(chain, q)
+    b = solve_batch(
+        chain,
+        Targets.from_poses(T),
+        trunk=q[:, 0],
+        shoulder=q[:, 1],
+        alpha=0.4,
+        branches="all",
+        wrist_bend=None,
+    )
+    from core.fk import link_frames
+
+    assert np.all(b.count == 8)
+    for i in range(len(q)):
+        J = b.joints[i]
+        assert {tuple(x) for x in b.branch[i]} == {
+            (x.shoulder, x.elbow, x.wrist) for x in ALL_BRANCHES
+        }
+        dist = np.abs(wrap(J[:, None] - J[None])).max(-1) + np.eye(8)
+        assert dist.min() > 1e-6
+        F = link_frames(chain, J)
+        assert np.abs(F[:, -1] - T[i]).max() < 1e-12
+        assert np.abs(F[:, 5, :3, 3] - F[0, 5, :3, 3]).max() < 1e-12
+
+
+def _roundtrip(n: int, seed: int) -> None:
+    chain = wide9()
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-np.pi, np.pi, (n, 9))
+    T = fk(chain, q)
+    alpha = rng.uniform(-np.pi, np.pi, n)
+    b = solve_batch(
+        chain,
+        Targets.from_poses(T),
+        trunk=q[:, 0],
+        shoulder=q[:, 1],
+        alpha=alpha,
+        branches="all",
+        wrist_bend=None,
+    )
+    reach = b.status != 1
+    assert reach.mean() > 0.99
+    ok = b.count[reach]
+    assert np.all(ok == 8), np.bincount(ok)
+    J = b.joints[reach].reshape(-1, 9)
+    Tf = fk(chain, J).reshape(-1, 8, 4, 4)
+    assert np.abs(Tf - T[reach][:, None]).max() < 1e-12
+
+
+def test_roundtrip_fk_ik_per_branch():
+    """FK(IK(x)) == x to 1e-12 for every branch on 2e4 random targets at random alphas."""
+    _roundtrip(20000, 1)
+
+
+@pytest.mark.slow
+def test_roundtrip_fk_ik_per_branch_1e5():
+    """FK(IK(x)) == x to 1e-12 for every branch on 1e5 random targets (slow sweep)."""
+    _roundtrip(100000, 2)
+
+
+def test_ik_of_fk_contains_q():
+    """IK(FK(q)) at q's own alpha contains q (on q's branch) for random in-limit q."""
+    chain = mrobot9()
+    g = arm_geometry(chain)
+    rng = np.random.default_rng(7)
+    q = rng.uniform(chain.limits[:, 0], chain.limits[:, 1], (3000, 9))
+    q[:, 7] = np.clip(q[:, 7], -79 * D, 79 * D)
+    a, _ = alpha_of(g, q[:, 0], q[:, 1], q[:, 2:])
+    b = solve_batch(
+        chain,
+        Targets.from_poses(fk(chain, q)),
+        trunk=q[:, 0],
+        shoulder=q[:, 1],
+        alpha=a,
+        branches="all",
+    )
+    assert np.all(b.status == 0)
+    d = np.abs(wrap(b.joints - q[:, None])).max(-1)
+    d = np.where(np.arange(8)[None] < b.count[:, None], d, np.inf)
+    assert d.min(axis=1).max() < 1e-9
+
+
+def test_alpha_inverse_map():
+    """alpha_of(IK(alpha)) == alpha, and alpha is NaN on the stretched arm."""
+    chain = wide9()
+    g = arm_geometry(chain)
+    rng = np.random.default_rng(8)
+    q = rng.uniform(-np.pi, np.pi, (500, 9))
+    al = rng.uniform(-3, 3, 500)
+    b = solve_batch(
+        chain,
+        Targets.from_poses(fk(chain, q)),
+        trunk=q[:, 0],
+        shoulder=q[:, 1],
+        alpha=al,
+        branches="all",
+        wrist_bend=None,
+    )
+    ok = b.status == 0
+    J = b.joints[ok][:, 0]
+    a2, _ = alpha_of(g, J[:, 0], J[:, 1], J[:, 2:])
+    assert np.abs(wrap(a2 - al[ok])).max() < 1e-9
+    z = np.zeros(9)
+    a0, r0 = alpha_of(g, z[None, 0], z[None, 1], z[None, 2:])
+    assert np.isnan(a0[0]) and r0[0] == 0.0
+
+
+def test_self_motion_keeps_pose_and_is_continuous():
+    """Sweeping alpha on one branch keeps the tool pose and moves the joints continuously."""
+    chain = wide9()
+    q = np.array([10, -20, 30, 40, 50, 60, 70, 80, 90]) * D
+    T = fk(chain, q)
+    alphas = np.linspace(-np.pi, np.pi, 1441)
+    t = Targets.from_poses(np.broadcast_to(T, (alphas.size, 4, 4)))
+    b = solve_batch(
+        chain, t, trunk=q[0], shoulder=q[1], alpha=alphas, branches="all", wrist_bend=None
+    )
+    assert np.all(b.count == 8)
+    for br in ALL_BRANCHES:
+        k = np.argmax(np.all(b.branch == [br.shoulder, br.elbow, br.wrist], axis=-1), axis=1)
+        J = b.joints[np.arange(alphas.size), k]
+        assert np.abs(fk(chain, J) - T).max() < 1e-13
+        step = np.abs(wrap(np.diff(J, axis=0))).max()
+        assert step < 0.2  # 0.25 deg steps of alpha; no pi jumps away from singularities
+
+
+def test_body_sweeps_fig6_keep_pose():
+    """Fig. 6: sweeping trunk or shoulder over +-30 deg at a fixed alpha keeps the tool pose."""
+    chain = wide9()
+    T = fk(chain, np.array([0, 0, -86.89, 90.29, -95.38, 116.81, -13.22, -24.25, -77.91]) * D)
+    sweep = np.linspace(-30, 30, 61) * D
+    t = Targets.from_poses(np.broadcast_to(T, (61, 4, 4)))
+    for trunk, shoulder in ((sweep, 0.0), (0.0, sweep)):
+        r = solve(chain, t, trunk=trunk, shoulder=shoulder, alpha=0.0, wrist_bend=None)
+        assert all(x.status is IKStatus.OK for x in r)
+        J = np.array([x.solutions[0].joints for x in r])
+        assert np.abs(fk(chain, J) - T).max() < 1e-12
+        assert np.ptp(J[:, 2:], axis=0).max() > 0.05  # the arm really moves
+
+
+def test_unreachable_and_edge_cases_are_statuses():
+    """Too far, too close, wrist at shoulder, stretched and the alpha reference singularity
+    are statuses or valid solutions, never NaN joints or exceptions."""
+    chain = wide9()
+    far = Targets.from_position_quat([[2.0, 0.0, 0.4]], [[0, 0, 0, 1]])
+    r = solve(chain, far, trunk=0.0, shoulder=0.0)[0]
+    assert r.status is IKStatus.UNREACHABLE and "too far" in r.message and not r.solutions
+    # wrist 1 cm from the shoulder (inner shell is 0.015 m)
+    S0 = np.array([0, 0.225, 0.4])
+    near = Targets.from_poses(
+        np.array([[[1, 0, 0, 0], [0, 1, 0, S0[1] + 0.01 + 0.285], [0, 0, 1, 0.4], [0, 0, 0, 1.0]]])
+    )
+    r = solve(chain, near, trunk=0.0, shoulder=0.0)[0]
+    assert r.status is IKStatus.UNREACHABLE and "too close" in r.message
+    # Lu = Lf: wrist exactly at the shoulder
+    human = mrobot9(ArmLengths(lu=0.3, lf=0.3, lh=0.1), limits_deg=WIDE)
+    at = Targets.from_poses(
+        np.array([[[1, 0, 0, 0], [0, 1, 0, 0.225 + 0.1], [0, 0, 1, 0.4], [0, 0, 0, 1.0]]])
+    )
+    r = solve(human, at, trunk=0.0, shoulder=0.0)[0]
+    assert r.status is IKStatus.UNREACHABLE and "sphere" in r.message
+    # stretched arm: alpha undefined, solution valid
+    r = solve(
+        chain, Targets.from_poses(fk(chain, np.zeros(9))), trunk=0.0, shoulder=0.0, wrist_bend=None
+    )[0]
+    assert r.status is IKStatus.OK and np.isnan(r.solutions[0].alpha)
+    assert r.solutions[0].position_error < 1e-12
+    # wrist straight below the shoulder: reference singularity, still exact
+    below = Targets.from_poses(
+        np.array([[[1, 0, 0, 0], [0, 0, 1, 0.225], [0, -1, 0, 0.4 - 0.5 - 0.285], [0, 0, 0, 1.0]]])
+    )
+    r = solve(chain, below, trunk=0.0, shoulder=0.0, branches="all", wrist_bend=None)[0]
+    assert r.status is IKStatus.OK
+    assert all(s.position_error < 1e-12 and np.all(np.isfinite(s.joints)) for s in r.solutions)
+
+
+def test_fixed_alpha_outside_feasible_is_infeasible_with_sources():
+    """A fixed alpha in a forbidden sector gives 'infeasible' with the sectors' sources."""
+    chain = mrobot9()
+    q = np.array([10, -20, 30, 40, 50, 60, 70, 80, 90]) * D
+    t = Targets.from_poses(fk(chain, q))
+    r = solve(chain, t, trunk=q[0], shoulder=q[1], alpha=3.0)[0]
+    assert r.status is IKStatus.INFEASIBLE and not r.solutions
+    assert r.alpha_feasible and all(lo < hi for lo, hi in r.alpha_feasible)
+    assert any(s.source.startswith("joint:") for s in r.alpha_forbidden)
+    assert "outside every feasible interval" in r.message
+
+
+def test_policies():
+    """max_margin picks the centre of the widest arc; preferred and nearest stay close."""
+    chain = mrobot9()
+    q = np.array([10, -20, 30, 40, 50, 60, 70, 70, 70]) * D
+    t = Targets.from_poses(fk(chain, q))
+    r = solve(chain, t, trunk=q[0], shoulder=q[1], branches="all")[0]
+    best = r.solutions[0]
+    widest = max(best.alpha_feasible, key=lambda a: a[1] - a[0])
+    assert abs(wrap(best.alpha - (widest[0] + widest[1]) / 2)) < 1e-9
+    r = solve(chain, t, trunk=q[0], shoulder=q[1], alpha_policy="preferred", preferred_alpha=0.3)[0]
+    assert abs(r.solutions[0].alpha - 0.3) < 1e-12
+    g = arm_geometry(chain)
+    a_seed, _ = alpha_of(g, q[None, 0], q[None, 1], q[None, 2:])
+    r = solve(chain, t, trunk=q[0], shoulder=q[1], alpha_policy="nearest", seed=q)[0]
+    assert abs(r.solutions[0].alpha - a_seed[0]) < 1e-9
+    assert np.abs(wrap(r.solutions[0].joints - q)).max() < 1e-9
+
+
+def test_seed_ordering_and_max_joint_step():
+    """With a seed, solutions are ordered by L-infinity distance; max_joint_step drops the far."""
+    chain = wide9()
+    q = np.array([10, -20, 30, 40, 50, 60, 70, 80, 90]) * D
+    t = Targets.from_poses(fk(chain, q))
+    a = alpha_of(arm_geometry(chain), q[None, 0], q[None, 1], q[None, 2:])[0]
+    r = solve(
+        chain, t, trunk=q[0], shoulder=q[1], alpha=a, seed=q, branches="all", wrist_bend=None
+    )[0]
+    d = [np.abs(wrap(s.joints - q)).max() for s in r.solutions]
+    assert d == sorted(d) and d[0] < 1e-9
+    r = solve(
+        chain,
+        t,
+        trunk=q[0],
+        shoulder=q[1],
+        alpha=a,
+        seed=q,
+        branches="all",
+        max_joint_step=0.1,
+        wrist_bend=None,
+    )[0]
+    assert len(r.solutions) == 1
+    r = solve(
+        chain,
+        t,
+        trunk=q[0],
+        shoulder=q[1],
+        alpha=a + 1.0,
+        seed=q,
+        max_joint_step=0.01,
+        wrist_bend=None,
+    )[0]
+    assert r.status is IKStatus.INFEASIBLE and "max_joint_step" in r.message
+
+
+def test_returned_solutions_meet_every_constraint():
+    """Solutions are within limits and wrist bend; the body policy finds reachable angles."""
+    chain = mrobot9()
+    rng = np.random.default_rng(9)
+    q = rng.uniform(chain.limits[:, 0], chain.limits[:, 1], (3000, 9))
+    q[:, 7] = np.clip(q[:, 7], -79 * D, 79 * D)
+    t = Targets.from_poses(fk(chain, q))
+    b = solve_batch(chain, t)
+    ok = b.status == 0
+    assert ok.mean() > 0.99, np.bincount(b.status)
+    J = b.joints[ok, 0]
+    assert np.all(chain.within_limits(J, tol=1e-9))
+    assert np.all(np.abs(J[:, 7]) <= 80 * D + 1e-9)
+    assert np.abs(fk(chain, J)[:, :3, 3] - t.position[ok]).max() < 1e-12
+    # joints never NaN for a returned solution
+    assert np.all(np.isfinite(J))
+
+
+def test_body_policy_trunk_faces_target_and_justin_shoulder():
+    """The trunk turns toward the target's wrist centre; justin9 holds the shoulder at 30 deg."""
+    chain = mrobot9()
+    t = Targets.from_5d([[0.3, 0.5, 0.3]], 60 * D, 0.0)
+    r = solve(chain, t)[0]
+    W = np.array([0.3, 0.5, 0.3]) - 0.285 * np.array([np.cos(60 * D), np.sin(60 * D), 0])
+    assert abs(r.trunk - np.arctan2(W[1], W[0])) < 1e-12 and r.shoulder == 0.0
+    j = justin9()
+    r = solve(j, t)[0]
+    assert abs(r.shoulder - 30 * D) < 1e-12
+
+
+def test_mrobot7_closed_form():
+    """mrobot7 solves in closed form; giving a trunk angle is an input error."""
+    chain = mrobot7()
+    rng = np.random.default_rng(10)
+    q = rng.uniform(chain.limits[:, 0], chain.limits[:, 1], (500, 7))
+    q[:, 5] = np.clip(q[:, 5], -79 * D, 79 * D)
+    t = Targets.from_poses(fk(chain, q))
+    res = solve(chain, t, branches="all")
+    assert sum(r.status is IKStatus.OK for r in res) > 450
+    for r in res:
+        assert r.solver == "closed_form"
+        for s in r.solutions:
+            assert s.position_error < 1e-12
+    with pytest.raises(InputError, match="no trunk"):
+        solve(chain, t, trunk=0.1)
+
+
+def test_bad_input_raises_input_error():
+    """Malformed options raise InputError with the field."""
+    chain = mrobot9()
+    t = Targets.from_poses(fk(chain, np.zeros(9)))
+    with pytest.raises(InputError, match="alpha_policy"):
+        solve(chain, t, alpha_policy="widest")  # type: ignore[arg-type]
+    with pytest.raises(InputError, match="seed"):
+        solve(chain, t, seed=np.zeros(8))
+    with pytest.raises(InputError, match="trunk"):
+        solve(chain, t, trunk=[0.1, 0.2])
+    with pytest.raises(InputError, match="not finite"):
+        solve(chain, t, alpha=np.nan)
+    with pytest.raises(InputError, match="needs a seed"):
+        solve(chain, t, alpha_policy="nearest")
+    with pytest.raises(InputError):
+        Targets.from_position_quat([[0, 0, 0]], [[0, 0, 0, 0]])
+
+
+def test_solve_arm_matches_public_solver():
+    """The low-level branch solver and the public solver agree."""
+    chain = wide9()
+    g = arm_geometry(chain)
+    rng = np.random.default_rng(11)
+    q = rng.uniform(-np.pi, np.pi, (300, 9))
+    T = fk(chain, q)
+    R_sh, p_sh = shoulder_frame(g, q[:, 0], q[:, 1])
+    c = circle(g, R_sh, p_sh, T[:, :3, 3], T[:, :3, 1])
+    s = solve_arm(
+        g,
+        c,
+        np.full(300, 0.7),
+        R_sh,
+        T[:, :3, :3],
+        np.zeros(300, bool),
+        np.zeros(300),
+        shoulder=1,
+        elbow=1,
+        wrist=1,
+    )
+    b = solve_batch(
+        chain,
+        Targets.from_poses(T),
+        trunk=q[:, 0],
+        shoulder=q[:, 1],
+        alpha=0.7,
+        branches="all",
+        wrist_bend=None,
+    )
+    k = np.argmax(np.all(b.branch == [1, 1, 1], axis=-1), axis=1)
+    ok = (b.status == 0) & (np.abs(np.sin(s.q[:, 1])) > 1e-6) & (np.abs(np.sin(s.q[:, 5])) > 1e-6)
+    J = b.joints[np.arange(300), k][:, 2:]
+    assert np.abs(wrap(J[ok] - s.q[ok])).max() < 1e-9

@@ -1,0 +1,102 @@
+"""A real `mrobot serve` process on a free loopback port, called with httpx."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+
+def free_port() -> int:
+    """A TCP port that is free on 127.0.0.1 right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def serve_command(port: int) -> list[str]:
+    """The `mrobot serve` command line (console script next to the interpreter if present)."""
+    script = Path(sys.executable).with_name("mrobot")
+    base = [str(script)] if script.exists() else [sys.executable, "-m", "service.cli"]
+    return [*base, "serve", "--host", "127.0.0.1", "--port", str(port), "--no-worker"]
+
+
+@pytest.fixture
+def server(tmp_path):
+    """A running server with a token; yields its base URL and stops it afterwards."""
+    port = free_port()
+    env = {
+        **os.environ,
+        "MROBOT_DATA_DIR": str(tmp_path / "data"),
+        "MROBOT_API_TOKEN": "tok",
+        "MROBOT_LOG_LEVEL": "warning",
+    }
+    proc = subprocess.Popen(
+        serve_command(port), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+    )
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 30
+    try:
+        while time.monotonic() < deadline:
+            if proc.poll() is not None:
+                out = proc.stdout.read().decode() if proc.stdout else ""
+                raise AssertionError(f"mrobot serve exited early:\n{out}")
+            try:
+                if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
+                    break
+            except httpx.TransportError:
+                time.sleep(0.1)
+        else:
+            raise AssertionError("mrobot serve did not come up within 30 s")
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def test_real_server_answers(server):
+    """The served API answers health, auth, robots, FK and IK over real HTTP."""
+    with httpx.Client(base_url=server, timeout=30) as c:
+        assert c.get("/healthz").json() == {"status": "ok"}
+        assert c.get("/readyz").status_code == 200
+        assert c.get("/v1/robots").status_code == 401
+        h = {"Authorization": "Bearer tok"}
+        assert c.get("/v1/robots", headers=h).status_code == 200
+        r = c.post("/v1/fk", headers=h, json={"joints": [[0.0] * 9]})
+        assert r.status_code == 200
+        assert r.json()["poses"][0]["position"] == pytest.approx([0, 1.145, 0.4])
+        pose = {"position": [0.3, 0.5, 0.3], "orientation": [0, 0, 0, 1]}
+        r = c.post("/v1/ik", headers=h, json={"targets": [pose]})
+        assert r.status_code == 200
+        assert r.json()["results"][0]["status"] in ("ok", "unreachable", "infeasible")
+        r = c.post("/v1/ik", headers=h, json={"targets": []})
+        assert r.status_code == 422
+
+
+def test_serve_help_documents_env():
+    """`mrobot serve --help` lists the MROBOT_* settings."""
+    script = shutil.which("mrobot", path=str(Path(sys.executable).parent))
+    cmd = [script] if script else [sys.executable, "-m", "service.cli"]
+    out = subprocess.run([*cmd, "serve", "--help"], capture_output=True, text=True, check=True)
+    for var in (
+        "MROBOT_DATA_DIR",
+        "MROBOT_QUEUE_URL",
+        "MROBOT_API_TOKEN",
+        "MROBOT_MAX_TARGETS",
+        "MROBOT_MAX_BODY_BYTES",
+        "MROBOT_LOG_LEVEL",
+        "MROBOT_WORKERS",
+    ):
+        assert var in out.stdout
+    assert "--no-worker" in out.stdout
