@@ -251,11 +251,9 @@ def _rz(c: Array, s: Array) -> Array:
     return R
 
 
-def _acos_sign(x: Array, s: Array | int) -> tuple[Array, Array]:
-    """th = s acos(x) (x clipped to [-1, 1]); returns (th, sin th)."""
-    xc = np.clip(x, -1.0, 1.0)
-    th = s * np.arccos(xc)
-    return th, s * np.sqrt(np.clip(1.0 - xc * xc, 0.0, None))
+def _pitch(c: Array, s_abs: Array, s: Array | int) -> tuple[Array, Array]:
+    """th = s atan2(|sin|, cos) (well conditioned everywhere); returns (th, sin th)."""
+    return s * np.arctan2(s_abs, c), s * s_abs
 
 
 def solve_arm(
@@ -293,7 +291,7 @@ def solve_arm(
     P = np.zeros((N, 7)) if prev is None else prev
     E = elbow_point(c, alpha)
     a = E / g.lu
-    th4, s4 = _acos_sign(a[:, 1], shoulder)
+    th4, s4 = _pitch(a[:, 1], np.hypot(a[:, 0], a[:, 2]), shoulder)
     sing4 = np.abs(s4) < SINGULAR_SIN
     th3 = np.where(sing4, P[:, 0], np.arctan2(shoulder * a[:, 2], -shoulder * a[:, 0]))
     c3, s3, c4 = np.cos(th3), np.sin(th3), np.cos(th4)
@@ -306,7 +304,7 @@ def solve_arm(
     fx = c4 * x1 + s4 * y1
     fy = -s4 * x1 + c4 * y1
     fz = z1
-    th6, s6 = _acos_sign(fy, elbow)
+    th6, s6 = _pitch(fy, np.hypot(fx, fz), elbow)
     sing6 = np.abs(s6) < SINGULAR_SIN
     th5 = np.where(sing6, P[:, 2], np.arctan2(elbow * fz, -elbow * fx))
     R03 = _ry(c3, s3) @ _rz(c4, s4)
@@ -316,15 +314,14 @@ def solve_arm(
     Rp = np.einsum("nji,njk->nik", R_sh, rotation)  # R_sh^T R
     R_w = Rt06 @ Rp
     cvec = np.where(five_d[:, None], np.einsum("nij,nj->ni", Rt06, c.hand), R_w[:, :, 1])
-    th8, s8 = _acos_sign(cvec[:, 1], wrist)
+    th8, s8 = _pitch(cvec[:, 1], np.hypot(cvec[:, 0], cvec[:, 2]), wrist)
     sing8 = np.abs(s8) < SINGULAR_SIN
     th7 = np.where(sing8, P[:, 4], np.arctan2(wrist * cvec[:, 2], -wrist * cvec[:, 0]))
-    folded = cvec[:, 1] < 0
-    th9_reg = np.arctan2(wrist * R_w[:, 1, 2], wrist * R_w[:, 1, 0])
-    th9_s0 = np.arctan2(R_w[:, 0, 2], R_w[:, 0, 0]) - th7
-    th9_spi = th7 - np.arctan2(R_w[:, 0, 2], -R_w[:, 0, 0])
-    th9 = np.where(sing8, np.where(folded, th9_spi, th9_s0), th9_reg)
-    th9 = np.where(five_d, hand_roll, th9)
+    # th9 from (Ry7 Rz8)^T R_w = Ry9: exact for the th7, th8 chosen, singular or not
+    c7, s7, c8, s8s = np.cos(th7), np.sin(th7), np.cos(th8), np.sin(th8)
+    m00 = c8 * c7 * R_w[:, 0, 0] + s8s * R_w[:, 1, 0] - c8 * s7 * R_w[:, 2, 0]
+    m02 = c8 * c7 * R_w[:, 0, 2] + s8s * R_w[:, 1, 2] - c8 * s7 * R_w[:, 2, 2]
+    th9 = np.where(five_d, hand_roll, np.arctan2(m02, m00))
     q = _wrap(np.stack([th3, th4, th5, th6, th7, th8, th9], axis=1))
     return ArmSolution(q, R05, Rp)
 

@@ -670,7 +670,12 @@ class _ClosedForm:
         self.prev = None if opts.seeds is None else opts.seeds[:, g.arm_offset :]
 
     def _joints(
-        self, br: Branch, alpha: Array, rows: slice | NDArray[np.intp] = slice(None)
+        self,
+        br: Branch,
+        alpha: Array,
+        rows: slice | NDArray[np.intp] = slice(None),
+        *,
+        refine: bool = False,
     ) -> Array:
         t = self.t
         return joints_at(
@@ -681,9 +686,11 @@ class _ClosedForm:
             five_d=t.five_d[rows],
             hand_roll=t.hand_roll[rows],
             prev=None if self.prev is None else self.prev[rows],
+            refine=refine,
         )
 
-    def run(self) -> IKBatch:
+    def prepare(self) -> None:
+        """Circle, affine forms, body-limit and obstacle verdicts shared by every branch."""
         g, t, N, o = self.g, self.t, self.N, self.o
         tol = TOLERANCES["limit_rad"]
         R_sh, p_sh = shoulder_frame(g, self.beta, self.gamma)
@@ -743,40 +750,49 @@ class _ClosedForm:
                 roots = np.full((N, rr.shape[1]), np.nan)
                 roots[idx], blocked[idx] = rr, bb
             self.obs.append((roots, blocked))
-        obs_c = np.concatenate([r for r, _ in self.obs], 1) if self.obs else np.zeros((N, 0))
-        # partition and verdicts per branch
+        self.obs_c = np.concatenate([r for r, _ in self.obs], 1) if self.obs else np.zeros((N, 0))
+        self.body_src, self.body_bad = body_src, body_bad
+
+    def branch_arcs(
+        self, br: Branch, rows: NDArray[np.intp] | slice = slice(None)
+    ) -> tuple[tuple[Array, Array, Array, Array], ArcSet, Array]:
+        """Partition ``(start, width, mid, joints)``, feasible arcs and joint-limit-feasible
+        width of one branch for the targets ``rows``."""
+        t, tol = self.t, TOLERANCES["limit_rad"]
+        aff = aff_rows(self.affs[br.elbow], rows)
+        reach = self.c.reach[rows]
+        n = reach.shape[0]
+        if not np.any(_inside(aff.th6, self.lim[3, 0], self.lim[3, 1], tol)):
+            # the elbow angle is the same for every alpha: this branch is out everywhere
+            J = np.where(np.arange(7) == 3, aff.th6[:, None], self.lim.mean(1))[:, None, :]
+            part = (np.full((n, 1), -np.pi), np.full((n, 1), TWO_PI), np.zeros((n, 1)), J)
+            empty = ArcSet(np.full((n, 1), np.nan), np.full((n, 1), np.nan), np.zeros(n, np.int64))
+            return part, empty, np.zeros(n)
+        cands = np.concatenate(
+            [limit_candidates(aff, self.lim, five_d=t.five_d[rows]), self.obs_c[rows]], 1
+        )
+        S, W, M = partition(cands)
+        J = self._joints(br, M, rows)
+        jok = np.all(_inside(J, self.lim[:, 0], self.lim[:, 1], tol), axis=-1)
+        ok = jok & (W > 0) & reach[:, None] & ~self.body_bad[rows, None]
+        for roots, blocked in self.obs:
+            ok &= ~_obstacle_blocked(roots[rows], blocked[rows], M)
+        return (S, W, M, J), ArcSet(*runs(S, W, ok)), np.sum(W * jok, axis=1)
+
+    def run(self) -> IKBatch:
+        """All branches, the policy, the solutions and their explanations."""
+        self.prepare()
+        g, t, N, o = self.g, self.t, self.N, self.o
+        tol = TOLERANCES["limit_rad"]
+        c, reach, body_src = self.c, self.c.reach, self.body_src
         parts: list[tuple[Array, Array, Array, Array]] = []
         arcs_b: list[ArcSet] = []
         jl_width = np.zeros((8, N))
-        empty = ArcSet(np.full((N, 1), np.nan), np.full((N, 1), np.nan), np.zeros(N, np.int64))
         for b, br in enumerate(ALL_BRANCHES):
-            th6 = self.affs[br.elbow].th6
-            if not np.any(_inside(th6, self.lim[3, 0], self.lim[3, 1], tol)):
-                # the elbow angle is the same for every alpha: this branch is out everywhere
-                full = np.full((N, 1), TWO_PI)
-                J = np.broadcast_to(th6[:, None, None], (N, 1, 7)) * (np.arange(7) == 3)
-                parts.append(
-                    (
-                        np.full((N, 1), -np.pi),
-                        full,
-                        np.zeros((N, 1)),
-                        J + np.where(np.arange(7) == 3, 0.0, self.lim.mean(1)),
-                    )
-                )
-                arcs_b.append(empty)
-                continue
-            cands = np.concatenate(
-                [limit_candidates(self.affs[br.elbow], self.lim, five_d=t.five_d), obs_c], 1
-            )
-            S, W, M = partition(cands)
-            J = self._joints(br, M)
-            jok = np.all(_inside(J, self.lim[:, 0], self.lim[:, 1], tol), axis=-1)
-            ok = jok & (W > 0) & reach[:, None] & ~body_bad[:, None]
-            for roots, blocked in self.obs:
-                ok &= ~_obstacle_blocked(roots, blocked, M)
-            jl_width[b] = np.sum(W * jok, axis=1)
-            parts.append((S, W, M, J))
-            arcs_b.append(ArcSet(*runs(S, W, ok)))
+            part, arcs, jw = self.branch_arcs(br)
+            parts.append(part)
+            arcs_b.append(arcs)
+            jl_width[b] = jw
         self.arcs_b = arcs_b
         R = max(a.lo.shape[1] for a in arcs_b)
         feas = ArcSet(
@@ -942,7 +958,7 @@ class _ClosedForm:
     def _full(
         self, br: Branch, alpha: Array, rows: NDArray[np.intp] | slice = slice(None)
     ) -> Array:
-        J = self._joints(br, alpha[:, None], rows)[:, 0]
+        J = self._joints(br, alpha[:, None], rows, refine=True)[:, 0]
         J = _fit(J, self.lim[:, 0], self.lim[:, 1], TOLERANCES["limit_rad"])
         if self.g.body:
             return np.concatenate([self.beta[rows, None], self.gamma[rows, None], J], axis=1)

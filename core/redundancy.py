@@ -123,44 +123,66 @@ def joints_at(
     five_d: NDArray[np.bool_],
     hand_roll: Array,
     prev: Array | None = None,
+    refine: bool = False,
 ) -> Array:
     """Arm joints th3..th9 ``(N, K, 7)`` [rad] at alphas ``(N, K)`` for one branch.
 
-    Singular th4 (th8) take th3 (th7) from ``prev (N, 7)`` (default 0) and put the rest
-    of the coupled rotation on th5 (th9) (spec 6.2).
+    th4 and th8 come from ``atan2(|sin|, cos)`` (well conditioned near 0 and pi). Singular
+    th4 (th8) take th3 (th7) from ``prev (N, 7)`` (default 0). With ``refine`` (for returned
+    solutions), th5 and th9 are always solved from ``(Ry3 Rz4)^T R05 = Ry5`` and
+    ``(Ry7 Rz8)^T R_w = Ry9``, which keeps the pose exact to rounding even next to the
+    singularities; otherwise the cheaper row formulas of spec 8 are used (for classifying
+    arcs, where only the joint values matter).
     """
     ca, sa = np.cos(alpha), np.sin(alpha)
     P, Q, K = aff.P, aff.Q, aff.K
-    m11 = _entry(P, Q, K, 1, 1, ca, sa)
-    th4 = shoulder * np.arccos(np.clip(m11, -1.0, 1.0))
-    s4 = np.sqrt(np.clip(1.0 - m11 * m11, 0.0, None))
     pv = np.zeros((alpha.shape[0], 7)) if prev is None else prev
+    m01, m11, m21 = (_entry(P, Q, K, i, 1, ca, sa) for i in range(3))
+    s4 = np.hypot(m01, m21)
+    th4 = shoulder * np.arctan2(s4, m11)
     sing4 = s4 < SINGULAR_SIN
-    th3 = np.arctan2(
-        shoulder * _entry(P, Q, K, 2, 1, ca, sa), -shoulder * _entry(P, Q, K, 0, 1, ca, sa)
-    )
-    th5 = np.arctan2(
-        shoulder * _entry(P, Q, K, 1, 2, ca, sa), shoulder * _entry(P, Q, K, 1, 0, ca, sa)
-    )
-    if np.any(sing4):
-        p3 = np.broadcast_to(pv[:, 0, None], alpha.shape)
-        s35 = np.arctan2(_entry(P, Q, K, 0, 2, ca, sa), _entry(P, Q, K, 0, 0, ca, sa))
-        d35 = np.arctan2(_entry(P, Q, K, 0, 2, ca, sa), -_entry(P, Q, K, 0, 0, ca, sa))
-        th3 = np.where(sing4, p3, th3)
-        th5 = np.where(sing4, np.where(m11 > 0, s35 - p3, p3 - d35), th5)
+    th3 = np.where(sing4, pv[:, 0, None], np.arctan2(shoulder * m21, -shoulder * m01))
+    if refine or np.any(sing4):
+        # th5 from (Ry3 Rz4)^T R05 = Ry5: exact for the th3, th4 chosen (singular or not)
+        c3, s3, c4, s4s = np.cos(th3), np.sin(th3), np.cos(th4), np.sin(th4)
+        m = [
+            c4 * c3 * _entry(P, Q, K, 0, j, ca, sa)
+            + s4s * _entry(P, Q, K, 1, j, ca, sa)
+            - c4 * s3 * _entry(P, Q, K, 2, j, ca, sa)
+            for j in (0, 2)
+        ]
+        th5_exact = np.arctan2(m[1], m[0])
+    if refine:
+        th5 = th5_exact
+    else:
+        th5 = np.arctan2(
+            shoulder * _entry(P, Q, K, 1, 2, ca, sa), shoulder * _entry(P, Q, K, 1, 0, ca, sa)
+        )
+        if np.any(sing4):
+            th5 = np.where(sing4, th5_exact, th5)
     C, A, B = aff.Cw, aff.Aw, aff.Bw
-    w11 = _entry(C, A, B, 1, 1, ca, sa)
-    th8 = wrist * np.arccos(np.clip(w11, -1.0, 1.0))
-    s8 = np.sqrt(np.clip(1.0 - w11 * w11, 0.0, None))
+    w01, w11, w21 = (_entry(C, A, B, i, 1, ca, sa) for i in range(3))
+    s8 = np.hypot(w01, w21)
+    th8 = wrist * np.arctan2(s8, w11)
     sing8 = s8 < SINGULAR_SIN
-    th7 = np.arctan2(wrist * _entry(C, A, B, 2, 1, ca, sa), -wrist * _entry(C, A, B, 0, 1, ca, sa))
-    th9 = np.arctan2(wrist * _entry(C, A, B, 1, 2, ca, sa), wrist * _entry(C, A, B, 1, 0, ca, sa))
-    if np.any(sing8):
-        p7 = np.broadcast_to(pv[:, 4, None], alpha.shape)
-        s79 = np.arctan2(_entry(C, A, B, 0, 2, ca, sa), _entry(C, A, B, 0, 0, ca, sa))
-        d79 = np.arctan2(_entry(C, A, B, 0, 2, ca, sa), -_entry(C, A, B, 0, 0, ca, sa))
-        th7 = np.where(sing8, p7, th7)
-        th9 = np.where(sing8, np.where(w11 > 0, s79 - p7, p7 - d79), th9)
+    th7 = np.where(sing8, pv[:, 4, None], np.arctan2(wrist * w21, -wrist * w01))
+    if refine or np.any(sing8):
+        c7, s7, c8, s8s = np.cos(th7), np.sin(th7), np.cos(th8), np.sin(th8)
+        mw = [
+            c8 * c7 * _entry(C, A, B, 0, j, ca, sa)
+            + s8s * _entry(C, A, B, 1, j, ca, sa)
+            - c8 * s7 * _entry(C, A, B, 2, j, ca, sa)
+            for j in (0, 2)
+        ]
+        th9_exact = np.arctan2(mw[1], mw[0])
+    if refine:
+        th9 = th9_exact
+    else:
+        th9 = np.arctan2(
+            wrist * _entry(C, A, B, 1, 2, ca, sa), wrist * _entry(C, A, B, 1, 0, ca, sa)
+        )
+        if np.any(sing8):
+            th9 = np.where(sing8, th9_exact, th9)
     th9 = np.where(five_d[:, None], hand_roll[:, None], th9)
     th6 = np.broadcast_to(aff.th6[:, None], alpha.shape)
     q = np.stack([th3, th4, th5, th6, th7, th8, th9], axis=-1)
