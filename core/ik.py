@@ -37,6 +37,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from core import sector_kernel
 from core.arm import (
     ArmGeometry,
     Circle,
@@ -68,8 +69,13 @@ from core.se3 import rotation_angle
 __all__ = [
     "TOLERANCES",
     "AlphaPolicy",
+    "ArcSet",
+    "BranchStep",
+    "IKBatch",
     "body_policy",
     "solve",
+    "solve_batch",
+    "solve_branch",
 ]
 
 AlphaPolicy = Literal["max_margin", "nearest", "preferred"]
@@ -85,6 +91,10 @@ TOLERANCES: dict[str, float] = {
     "obstacle_boundary_rad": 1e-11,
 }
 """Tolerances of the closed-form solver (reported as provenance)."""
+
+COMPILED = True
+"""Use the compiled arc classification (:mod:`core.sector_kernel`) when numba is installed;
+the numpy path gives the same arcs and is the reference in the tests."""
 
 OBSTACLE_MARGIN = 0.0
 """Extra clearance [m] required between arm bodies and obstacles in :func:`solve`."""
@@ -563,6 +573,107 @@ def solve_batch(
 
 
 @dataclass(frozen=True)
+class BranchStep:
+    """IK on one fixed branch per target, with that branch's feasible alpha arcs.
+
+    The building block of trajectories (spec 9.5): the branch is kept, alpha is given,
+    and the arcs feed the alpha dynamics.
+
+    Attributes:
+        joints: ``(N, n)`` [rad] at the given alpha (NaN where unreachable).
+        reach: ``(N,)`` the wrist centre is within reach.
+        feasible_here: ``(N,)`` the given alpha is inside a feasible arc of the branch.
+        feasible: the branch's feasible arcs ``(N, R)``.
+        position_error, orientation_error: FK check of ``joints`` ``(N,)`` [m], [rad].
+        reference_margin: ``|g - (g.n) n|`` ``(N,)``: small next to the alpha reference
+            singularity (spec 6.4).
+    """
+
+    joints: Array
+    reach: NDArray[np.bool_]
+    feasible_here: NDArray[np.bool_]
+    feasible: ArcSet
+    position_error: Array
+    orientation_error: Array
+    reference_margin: Array
+
+
+def solve_branch(
+    chain: Chain,
+    targets: Targets,
+    *,
+    trunk: float | ArrayLike,
+    shoulder: float | ArrayLike,
+    alpha: float | ArrayLike,
+    branch: ArrayLike,
+    prev: ArrayLike | None = None,
+    obstacles: Sequence[Obstacle] = (),
+    wrist_bend: float | None = DEFAULT_WRIST_BEND,
+) -> BranchStep:
+    """Closed-form IK on a given branch at a given alpha, with the branch's feasible arcs.
+
+    Args:
+        chain: an S-R-S template chain.
+        targets: N targets.
+        trunk, shoulder: body angles [rad] (ignored for 7-DoF arms).
+        alpha: ``(N,)`` or a number [rad].
+        branch: signs ``(N, 3)`` or ``(3,)`` of (shoulder, elbow, wrist).
+        prev: previous joint vectors ``(N, n)``: used at singularities (continuity).
+        obstacles, wrist_bend: constraints, as in :func:`solve`.
+    """
+    g = arm_geometry(chain)
+    if g is None:
+        raise InputError(f"robot '{chain.name}' is not of the mrobot S-R-S type", field="robot")
+    N = len(targets)
+    br = np.broadcast_to(np.asarray(branch, dtype=np.int64), (N, 3))
+    if not np.all(np.abs(br) == 1):
+        raise InputError("branch signs must be +1 or -1", field="branch")
+    seeds = _check_options(
+        chain,
+        N,
+        alpha_policy="max_margin",
+        branches="best",
+        seed=prev,
+        max_joint_step=None,
+        wrist_bend=wrist_bend,
+        preferred_alpha=0.0,
+    )
+    al = _per_target(alpha, N, "alpha")
+    assert al is not None
+    if g.body:
+        beta = _per_target(trunk, N, "trunk")
+        gamma = _per_target(shoulder, N, "shoulder")
+        assert beta is not None and gamma is not None
+    else:
+        beta, gamma = np.zeros(N), np.zeros(N)
+    opts = _Options(al, "max_margin", 0.0, seeds, None, tuple(obstacles), "best", wrist_bend)
+    cf = _ClosedForm(chain, g, targets, beta, gamma, opts)
+    cf.prepare()
+    J = np.full((N, chain.dof), np.nan)
+    here = np.zeros(N, bool)
+    R = 1
+    pieces: list[tuple[NDArray[np.intp], ArcSet]] = []
+    for b, brn in enumerate(ALL_BRANCHES):
+        rows = np.flatnonzero(np.all(br == BRANCH_SIGNS[b], axis=1))
+        if not rows.size:
+            continue
+        _, arcs, _ = cf.branch_arcs(brn, rows)
+        pieces.append((rows, arcs))
+        R = max(R, arcs.lo.shape[1])
+        J[rows] = cf._full(brn, al[rows], rows)
+        here[rows] = member(arcs.lo, arcs.hi, al[rows, None])[:, 0]
+    feas = (
+        _scatter(N, pieces)
+        if pieces
+        else ArcSet(np.full((N, 1), np.nan), np.full((N, 1), np.nan), np.zeros(N, np.int64))
+    )
+    reach = cf.c.reach
+    J[~reach] = np.nan
+    ep, er = _verify_batch(g, J[:, None, :], targets)
+    return BranchStep(J, reach, here & reach, feas, ep[:, 0], er[:, 0], cf.c.reference_margin)
+
+
+@dataclass(frozen=True)
 class _Options:
     alpha: Array | None
     policy: str
@@ -668,6 +779,7 @@ class _ClosedForm:
         self.lim = lim
         self.names = chain.joint_names[g.arm_offset :]
         self.prev = None if opts.seeds is None else opts.seeds[:, g.arm_offset :]
+        self.compiled = sector_kernel.HAVE_NUMBA and COMPILED
 
     def _joints(
         self,
@@ -785,22 +897,40 @@ class _ClosedForm:
         g, t, N, o = self.g, self.t, self.N, self.o
         tol = TOLERANCES["limit_rad"]
         c, reach, body_src = self.c, self.c.reach, self.body_src
-        parts: list[tuple[Array, Array, Array, Array]] = []
+        parts: list[tuple[Array, Array, Array, Array]] | None = None
         arcs_b: list[ArcSet] = []
         jl_width = np.zeros((8, N))
-        for b, br in enumerate(ALL_BRANCHES):
-            part, arcs, jw = self.branch_arcs(br)
-            parts.append(part)
-            arcs_b.append(arcs)
-            jl_width[b] = jw
+        if self.compiled:
+            lo8, hi8, cnt8, jlw, ulo, uhi, ucnt = sector_kernel.branch_arcs(
+                self._coef(),
+                self._th6(),
+                self.lim,
+                t.five_d,
+                t.hand_roll,
+                self.prev,
+                reach & ~self.body_bad,
+                self.obs,
+            )
+            arcs_b = [ArcSet(lo8[:, b], hi8[:, b], cnt8[:, b]) for b in range(8)]
+            jl_width = jlw.T.copy()
+            umax = max(int(ucnt.max()) if N else 1, 1)
+            feas = ArcSet(ulo[:, :umax], uhi[:, :umax], ucnt)
+        else:
+            parts = []
+            for b, br in enumerate(ALL_BRANCHES):
+                part, arcs, jw = self.branch_arcs(br)
+                parts.append(part)
+                arcs_b.append(arcs)
+                jl_width[b] = jw
         self.arcs_b = arcs_b
         R = max(a.lo.shape[1] for a in arcs_b)
-        feas = ArcSet(
-            *union(
-                np.concatenate([_pad_last(a.lo, R, np.nan) for a in arcs_b], 1),
-                np.concatenate([_pad_last(a.hi, R, np.nan) for a in arcs_b], 1),
+        if parts is not None:
+            feas = ArcSet(
+                *union(
+                    np.concatenate([_pad_last(a.lo, R, np.nan) for a in arcs_b], 1),
+                    np.concatenate([_pad_last(a.hi, R, np.nan) for a in arcs_b], 1),
+                )
             )
-        )
         # alpha and branch
         cand_alpha, score = self._policy()
         any_ok = np.asarray(np.isfinite(score).any(axis=0), dtype=bool)
@@ -810,7 +940,8 @@ class _ClosedForm:
             key = np.where(np.isfinite(score), _linf(Jb, o.seeds[None]), np.inf)
             best = np.argmin(key, axis=0)
         else:
-            best = np.argmax(score, axis=0)
+            # scores equal to rounding (mirror branches) go to the first branch on either path
+            best = np.argmax(np.round(score, 9), axis=0)
         alpha_best = cand_alpha[best, rows]
         # candidate solutions
         if o.branches == "all":
@@ -874,7 +1005,8 @@ class _ClosedForm:
             np.where(valid, cnt_b[rows[:, None], sl], 0),
         )
         # forbidden sectors of the reported branch
-        report = np.where(any_ok, best, np.argmax(jl_width, axis=0))
+        # ties to rounding (equal widths) go to the first branch on either path
+        report = np.where(any_ok, best, np.argmax(np.round(jl_width, 9), axis=0))
         forbidden = self._forbidden(report, parts, body_src)
         status = np.where(~reach, 1, np.where(count > 0, 0, 2)).astype(np.int8)
         step_any = np.asarray(step_fail.any(axis=1), dtype=bool)
@@ -985,10 +1117,20 @@ class _ClosedForm:
             ok[r_, k_] &= cl >= -1e-12
         return ok
 
+    def _coef(self) -> Array:
+        """Affine coefficients ``(N, 2, 6, 3, 3)`` for the compiled kernel."""
+        a, b = self.affs[1], self.affs[-1]
+        return np.ascontiguousarray(
+            np.stack([np.stack([x.P, x.Q, x.K, x.Cw, x.Aw, x.Bw], axis=1) for x in (a, b)], axis=1)
+        )
+
+    def _th6(self) -> Array:
+        return np.ascontiguousarray(np.stack([self.affs[1].th6, self.affs[-1].th6], axis=1))
+
     def _forbidden(
         self,
         report: NDArray[np.intp],
-        parts: list[tuple[Array, Array, Array, Array]],
+        parts: list[tuple[Array, Array, Array, Array]] | None,
         body_src: list[tuple[str, NDArray[np.bool_]]],
     ) -> list[tuple[str, ArcSet]]:
         N, tol = self.N, TOLERANCES["limit_rad"]
@@ -1006,8 +1148,29 @@ class _ClosedForm:
                     ),
                 )
             )
+        if parts is None:
+            lo, hi, cnt = sector_kernel.forbidden_arcs(
+                self._coef(),
+                self._th6(),
+                self.lim,
+                self.t.five_d,
+                self.t.hand_roll,
+                self.prev,
+                reach,
+                self.obs,
+                report,
+            )
+            for k in range(7):
+                for side in (0, 1):
+                    s_ = 2 * k + side
+                    if np.any(cnt[:, s_]):
+                        key = f"joint:{self.names[k]}:{('lower', 'upper')[side]}"
+                        out.append((key, ArcSet(lo[:, s_], hi[:, s_], cnt[:, s_])))
+            self._obstacle_sources(out)
+            return out
         joint_sets: dict[str, list[tuple[NDArray[np.intp], ArcSet]]] = {}
         for b in range(8):
+            assert parts is not None
             rows = np.flatnonzero((report == b) & reach)
             if not rows.size:
                 continue
@@ -1026,11 +1189,15 @@ class _ClosedForm:
                 key = f"joint:{self.names[k]}:{side}"
                 if key in joint_sets:
                     out.append((key, _scatter(N, joint_sets[key])))
+        self._obstacle_sources(out)
+        return out
+
+    def _obstacle_sources(self, out: list[tuple[str, ArcSet]]) -> None:
+        reach = self.c.reach
         for ob, (roots, blocked) in zip(self.o.obstacles, self.obs, strict=True):
             S, W, M = partition(roots)
             m = _obstacle_blocked(roots, blocked, M) & (W > 0) & reach[:, None]
             out.append((f"obstacle:{ob.id}", ArcSet(*runs(S, W, m))))
-        return out
 
     def _messages(
         self,

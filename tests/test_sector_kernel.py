@@ -1,0 +1,74 @@
+"""The compiled arc classification agrees with the numpy reference path of core.ik."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import core.ik as ik
+from core.fk import fk, link_frames
+from core.ik_types import Targets
+from core.obstacles import Box, Capsule, Sphere
+from core.presets import mrobot9
+from core.sector_kernel import HAVE_NUMBA
+
+D = np.pi / 180
+
+
+def _joint(source: str) -> str:
+    return source.rsplit(":", 1)[0] if source.startswith("joint:") else source
+
+
+def _compare(a: ik.IKBatch, b: ik.IKBatch) -> None:
+    assert np.array_equal(a.status, b.status)
+    assert np.array_equal(a.count, b.count)
+    for x, y in zip(a.results(), b.results(), strict=True):
+        assert len(x.alpha_feasible) == len(y.alpha_feasible)
+        for p, r in zip(x.alpha_feasible, y.alpha_feasible, strict=True):
+            assert np.allclose(p, r, atol=1e-9)
+        # the side (lower/upper) of an arc whose middle sits at +-pi is a rounding tie
+        fa = sorted((_joint(s.source), s.lo, s.hi) for s in x.alpha_forbidden)
+        fb = sorted((_joint(s.source), s.lo, s.hi) for s in y.alpha_forbidden)
+        assert [s for s, _, _ in fa] == [s for s, _, _ in fb]
+        assert np.allclose([v[1:] for v in fa], [v[1:] for v in fb], atol=1e-9)
+        for s1, s2 in zip(x.solutions, y.solutions, strict=True):
+            # arcs of equal width to rounding may pick different centres: compare like with like
+            if abs(s1.alpha - s2.alpha) < 1e-9 and s1.branch == s2.branch:
+                assert np.abs(s1.joints - s2.joints).max() < 1e-8
+            assert s1.position_error < 1e-12 and s2.position_error < 1e-12
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="numba is not installed: only the numpy path exists")
+@pytest.mark.parametrize("case", ["limits", "obstacles", "policy", "seed", "five_d", "all"])
+def test_compiled_equals_numpy(case, monkeypatch):
+    """Both paths give the same statuses, arcs, sources and solutions."""
+    chain = mrobot9()
+    rng = np.random.default_rng(sum(map(ord, case)))
+    q = rng.uniform(chain.limits[:, 0], chain.limits[:, 1], (600, 9))
+    T = fk(chain, q)
+    kw: dict[str, object] = {"trunk": q[:, 0], "shoulder": q[:, 1]}
+    t = Targets.from_poses(T)
+    if case == "obstacles":
+        F = link_frames(chain, q[:6])
+        kw["obstacles"] = [
+            Sphere(F[0, 5, :3, 3] + 0.05, 0.05, "s"),
+            Capsule(F[1, 5, :3, 3], F[2, 7, :3, 3], 0.03, "c"),
+            Box(F[3, 5, :3, 3], [0.1, 0.05, 0.08], np.eye(3), "b"),
+        ]
+    elif case == "policy":
+        kw = {}
+    elif case == "seed":
+        kw["seed"] = q + rng.normal(0, 0.05, q.shape)
+        kw["alpha_policy"] = "nearest"
+    elif case == "five_d":
+        t = Targets.from_5d(T[:, :3, 3], rng.uniform(-3, 3, 600), rng.uniform(-1.5, 1.5, 600),
+                            rng.uniform(-2, 2, 600))
+    elif case == "all":
+        kw["alpha"] = rng.uniform(-3, 3, 600)
+        kw["branches"] = "all"
+    monkeypatch.setattr(ik, "COMPILED", True)
+    a = ik.solve_batch(chain, t, **kw)  # type: ignore[arg-type]
+    monkeypatch.setattr(ik, "COMPILED", False)
+    b = ik.solve_batch(chain, t, **kw)  # type: ignore[arg-type]
+    _compare(a, b)
+    assert (a.status == 0).sum() > 100
