@@ -1161,10 +1161,10 @@ class _ClosedForm:
                 report,
             )
             for k in range(7):
-                for side in (0, 1):
-                    s_ = 2 * k + side
+                for sd in (0, 1):
+                    s_ = 2 * k + sd
                     if np.any(cnt[:, s_]):
-                        key = f"joint:{self.names[k]}:{('lower', 'upper')[side]}"
+                        key = f"joint:{self.names[k]}:{('lower', 'upper')[sd]}"
                         out.append((key, ArcSet(lo[:, s_], hi[:, s_], cnt[:, s_])))
             self._obstacle_sources(out)
             return out

@@ -15,11 +15,13 @@ Coefficient layout: ``coef (N, 2, 6, 3, 3)`` holds P, Q, K, Cw, Aw, Bw (see
 from __future__ import annotations
 
 import math
-from typing import Any
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
+numba: Any
 try:  # pragma: no cover - exercised by whichever environment runs the tests
     import numba
 
@@ -27,6 +29,8 @@ try:  # pragma: no cover - exercised by whichever environment runs the tests
 except ImportError:  # pragma: no cover
     numba = None
     HAVE_NUMBA = False
+
+_F = TypeVar("_F", bound=Callable[..., Any])
 
 __all__ = ["HAVE_NUMBA", "branch_arcs", "forbidden_arcs"]
 
@@ -38,18 +42,14 @@ LIMIT_TOL = 1e-9
 _SIGNS = np.array([[s, e, w] for s in (1, -1) for e in (1, -1) for w in (1, -1)], dtype=np.int64)
 
 
-def _njit(parallel: bool = False) -> Any:
+def _njit(parallel: bool = False) -> Callable[[_F], _F]:
     if numba is None:  # pragma: no cover
         return lambda f: f
-    return numba.njit(cache=True, fastmath=False, parallel=parallel, nogil=True)
+    jit: Callable[[_F], _F] = numba.njit(cache=True, fastmath=False, parallel=parallel, nogil=True)
+    return jit
 
 
-def _prange(n: int) -> Any:
-    return range(n)
-
-
-if numba is not None:
-    _prange = numba.prange
+_prange: Any = range if numba is None else numba.prange
 
 
 @_njit()
