@@ -98,8 +98,19 @@ def arm_geometry(chain: Chain, *, tol: float = 1e-9) -> ArmGeometry | None:
     """Recognise the S-R-S template in ``chain``; ``None`` if it does not match.
 
     Joints must be revolute with the template's axes and axis points (to ``tol``) and the
-    home tool pose must be ``(I, (0, l1+l23+lu+lf+lh, l0))``.
+    home tool pose must be ``(I, (0, l1+l23+lu+lf+lh, l0))``. The answer is cached on the
+    (immutable) chain.
     """
+    key = f"arm_geometry:{tol}"
+    if key in chain.memo:
+        cached = chain.memo[key]
+        return cached if isinstance(cached, ArmGeometry) else None
+    g = _arm_geometry(chain, tol)
+    chain.memo[key] = g
+    return g
+
+
+def _arm_geometry(chain: Chain, tol: float) -> ArmGeometry | None:
     if chain.dof not in (7, 9) or not bool(np.all(chain.revolute)):
         return None
     body = chain.dof == 9

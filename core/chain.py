@@ -232,6 +232,8 @@ class Chain:
     twists: Array = field(init=False, repr=False, compare=False)
     limits: Array = field(init=False, repr=False, compare=False)
     revolute: NDArray[np.bool_] = field(init=False, repr=False, compare=False)
+    memo: dict[str, object] = field(init=False, repr=False, compare=False)
+    """Derived facts cached by other modules (e.g. the closed-form geometry); not content."""
 
     def __post_init__(self) -> None:
         if not self.joints:
@@ -274,6 +276,7 @@ class Chain:
         object.__setattr__(self, "twists", tw)
         object.__setattr__(self, "limits", lim)
         object.__setattr__(self, "revolute", rev)
+        object.__setattr__(self, "memo", {})
 
     @property
     def dof(self) -> int:

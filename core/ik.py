@@ -846,7 +846,17 @@ class _ClosedForm:
         self.bodies = _arm_bodies(self.chain, g)
         self.obs: list[tuple[Array, NDArray[np.bool_]]] = []
         idx = np.flatnonzero(reach)
-        for ob in o.obstacles:
+        if self.compiled and o.obstacles:
+            b = self.bodies
+            self.obs = sector_kernel.obstacle_roots(
+                o.obstacles,
+                self._geo(),
+                reach,
+                (b.r_upper, b.r_elbow, b.r_fore),
+                OBSTACLE_MARGIN,
+                tol=TOLERANCES["obstacle_boundary_rad"],
+            )
+        for ob in () if self.compiled else o.obstacles:
             roots = np.full((N, 1), np.nan)
             blocked = np.zeros(N, bool)
             if idx.size:
@@ -1116,6 +1126,23 @@ class _ClosedForm:
             )[:, 0]
             ok[r_, k_] &= cl >= -1e-12
         return ok
+
+    def _geo(self) -> Array:
+        """Circle and shoulder frame per target ``(N, 26)`` for the compiled obstacle kernel."""
+        c = self.c
+        return np.concatenate(
+            [
+                c.a_c[:, None],
+                c.r[:, None],
+                c.n,
+                c.u,
+                c.v,
+                self.R_sh.reshape(-1, 9),
+                self.p_sh,
+                c.wrist,
+            ],
+            axis=1,
+        )
 
     def _coef(self) -> Array:
         """Affine coefficients ``(N, 2, 6, 3, 3)`` for the compiled kernel."""

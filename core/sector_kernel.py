@@ -408,7 +408,6 @@ def _pair(
     out[k0 + 1] = _wrap(pitch)
 
 
-@_njit(parallel=True)
 def _branch_kernel(
     coef: Any,
     th6: Any,
@@ -497,7 +496,6 @@ def _branch_kernel(
     return lo, hi, cnt, jlw, ulo, uhi, ucnt
 
 
-@_njit(parallel=True)
 def _forbidden_kernel(
     coef: Any,
     th6: Any,
@@ -552,6 +550,16 @@ def _forbidden_kernel(
     return lo, hi, cnt
 
 
+PARALLEL_MIN_ROWS = 512
+"""Batches at least this large use the multi-threaded kernels; smaller ones (and every call
+made where threads are unwanted) the serial ones, which have no thread start-up cost."""
+
+_branch_par = _njit(parallel=True)(_branch_kernel)
+_branch_ser = _njit()(_branch_kernel)
+_forbidden_par = _njit(parallel=True)(_forbidden_kernel)
+_forbidden_ser = _njit()(_forbidden_kernel)
+
+
 def _pack_obstacles(obs: list[tuple[Array, NDArray[np.bool_]]], N: int) -> tuple[Array, Any]:
     n_obs = len(obs)
     width = max([1] + [r.shape[1] for r, _ in obs])
@@ -584,7 +592,8 @@ def branch_arcs(
     R = 13 + roots.shape[1] * roots.shape[2] // 2 + 1
     pv3 = np.zeros(N) if prev is None else np.ascontiguousarray(prev[:, 0])
     pv7 = np.zeros(N) if prev is None else np.ascontiguousarray(prev[:, 4])
-    return _branch_kernel(coef, th6, lim, five, roll, pv3, pv7, ok_rows, roots, start, R)
+    kern = _branch_par if N >= PARALLEL_MIN_ROWS else _branch_ser
+    return kern(coef, th6, lim, five, roll, pv3, pv7, ok_rows, roots, start, R)
 
 
 def forbidden_arcs(
@@ -605,6 +614,387 @@ def forbidden_arcs(
     R = 13 + roots.shape[1] * roots.shape[2] // 2 + 1
     pv3 = np.zeros(N) if prev is None else np.ascontiguousarray(prev[:, 0])
     pv7 = np.zeros(N) if prev is None else np.ascontiguousarray(prev[:, 4])
-    return _forbidden_kernel(
-        coef, th6, lim, five, roll, pv3, pv7, ok_rows, roots, branch.astype(np.int64), R
+    kern = _forbidden_par if N >= PARALLEL_MIN_ROWS else _forbidden_ser
+    return kern(coef, th6, lim, five, roll, pv3, pv7, ok_rows, roots, branch.astype(np.int64), R)
+
+
+# -- obstacles: certified root finding of the clearance along the circle ------------------
+# kind 0 sphere (centre, radius), 1 capsule (a, b, radius), 2 box (centre, half sizes,
+# rotation); packed as ``data (n_obs, 17)``, see :func:`pack_obstacles`.
+MAX_OBSTACLE_ROOTS = 32
+
+
+@_njit()
+def _dot3(a0: float, a1: float, a2: float, b0: float, b1: float, b2: float) -> float:
+    return a0 * b0 + a1 * b1 + a2 * b2
+
+
+@_njit()
+def _pt_seg(p: Any, a: Any, b: Any) -> float:
+    d0, d1, d2 = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    L2 = d0 * d0 + d1 * d1 + d2 * d2
+    t = 0.0
+    if L2 > 0:
+        t = ((p[0] - a[0]) * d0 + (p[1] - a[1]) * d1 + (p[2] - a[2]) * d2) / L2
+        t = min(1.0, max(0.0, t))
+    x0, x1, x2 = p[0] - a[0] - t * d0, p[1] - a[1] - t * d1, p[2] - a[2] - t * d2
+    return math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+
+
+@_njit()
+def _seg_seg(p1: Any, q1: Any, p2: Any, q2: Any) -> float:
+    """Ericson, Real-Time Collision Detection 5.1.9 (same as core.geometry)."""
+    d1 = q1 - p1
+    d2 = q2 - p2
+    r = p1 - p2
+    a = d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2]
+    e = d2[0] * d2[0] + d2[1] * d2[1] + d2[2] * d2[2]
+    f = d2[0] * r[0] + d2[1] * r[1] + d2[2] * r[2]
+    eps = 1e-300
+    if a <= eps and e <= eps:
+        s = 0.0
+        t = 0.0
+    elif a <= eps:
+        s = 0.0
+        t = min(1.0, max(0.0, f / e))
+    else:
+        c = d1[0] * r[0] + d1[1] * r[1] + d1[2] * r[2]
+        if e <= eps:
+            t = 0.0
+            s = min(1.0, max(0.0, -c / a))
+        else:
+            b = d1[0] * d2[0] + d1[1] * d2[1] + d1[2] * d2[2]
+            den = a * e - b * b
+            s = min(1.0, max(0.0, (b * f - c * e) / den)) if den > 1e-14 * max(a * e, eps) else 0.0
+            t = (b * s + f) / e
+            if t < 0:
+                t = 0.0
+                s = min(1.0, max(0.0, -c / a))
+            elif t > 1:
+                t = 1.0
+                s = min(1.0, max(0.0, (b - c) / a))
+    x0 = p1[0] + s * d1[0] - p2[0] - t * d2[0]
+    x1 = p1[1] + s * d1[1] - p2[1] - t * d2[1]
+    x2 = p1[2] + s * d1[2] - p2[2] - t * d2[2]
+    return math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+
+
+@_njit()
+def _box_sq(x: Any, d: Any) -> float:
+    """Squared distance of a box-local point to the box with half sizes d[3:6]."""
+    s = 0.0
+    for k in range(3):
+        o = abs(x[k]) - d[3 + k]
+        if o > 0:
+            s += o * o
+    return s
+
+
+@_njit()
+def _seg_box(a: Any, b: Any, d: Any, tmp: Any) -> float:
+    """Segment-box distance: golden-section search of the convex squared distance.
+
+    ``tmp`` is scratch space of 9 numbers.
+    """
+    la = tmp[3:6]
+    lb = tmp[6:9]
+    for k in range(3):
+        la[k] = 0.0
+        lb[k] = 0.0
+        for j in range(3):
+            # local = R^T (p - centre); R stored row-major at d[6:15]
+            la[k] += d[6 + 3 * j + k] * (a[j] - d[j])
+            lb[k] += d[6 + 3 * j + k] * (b[j] - d[j])
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    lo, hi = 0.0, 1.0
+    x1, x2 = hi - g * (hi - lo), lo + g * (hi - lo)
+    for k in range(3):
+        tmp[k] = la[k] + x1 * (lb[k] - la[k])
+    f1 = _box_sq(tmp, d)
+    for k in range(3):
+        tmp[k] = la[k] + x2 * (lb[k] - la[k])
+    f2 = _box_sq(tmp, d)
+    for _ in range(60):
+        if f1 <= f2:
+            hi = x2
+            x2, f2 = x1, f1
+            x1 = hi - g * (hi - lo)
+            for k in range(3):
+                tmp[k] = la[k] + x1 * (lb[k] - la[k])
+            f1 = _box_sq(tmp, d)
+        else:
+            lo = x1
+            x1, f1 = x2, f2
+            x2 = lo + g * (hi - lo)
+            for k in range(3):
+                tmp[k] = la[k] + x2 * (lb[k] - la[k])
+            f2 = _box_sq(tmp, d)
+    best = min(f1, f2, _box_sq(la, d), _box_sq(lb, d))
+    for t in (lo, hi):
+        for k in range(3):
+            tmp[k] = la[k] + t * (lb[k] - la[k])
+        best = min(best, _box_sq(tmp, d))
+    return math.sqrt(best)
+
+
+@_njit()
+def _clear(
+    kind: int,
+    d: Any,
+    S: Any,
+    E: Any,
+    W: Any,
+    ru: float,
+    re: float,
+    rf: float,
+    margin: float,
+    tmp: Any,
+) -> float:
+    if kind == 0:
+        c = d[0:3]
+        du = _pt_seg(c, S, E) - ru
+        x0, x1, x2 = E[0] - c[0], E[1] - c[1], E[2] - c[2]
+        de = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2) - re
+        df = _pt_seg(c, E, W) - rf
+        return min(du, de, df) - d[3] - margin
+    if kind == 1:
+        a, b = d[0:3], d[3:6]
+        du = _seg_seg(S, E, a, b) - ru
+        de = _pt_seg(E, a, b) - re
+        df = _seg_seg(E, W, a, b) - rf
+        return min(du, de, df) - d[6] - margin
+    du = _seg_box(S, E, d, tmp) - ru
+    de = _seg_box(E, E, d, tmp) - re
+    df = _seg_box(E, W, d, tmp) - rf
+    return min(du, de, df) - margin
+
+
+@_njit()
+def _clear_at(
+    kind: int,
+    d: Any,
+    geo: Any,
+    alpha: float,
+    ru: float,
+    re: float,
+    rf: float,
+    margin: float,
+    S: Any,
+    E: Any,
+    W: Any,
+    tmp: Any,
+) -> float:
+    """Clearance at alpha; geo = a_c, r, n(3), u(3), v(3), R_sh(9 row-major), p_sh(3), W'(3)."""
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    a_c, r = geo[0], geo[1]
+    e0 = a_c * geo[2] + r * (ca * geo[5] + sa * geo[8])
+    e1 = a_c * geo[3] + r * (ca * geo[6] + sa * geo[9])
+    e2 = a_c * geo[4] + r * (ca * geo[7] + sa * geo[10])
+    for k in range(3):
+        row = 11 + 3 * k
+        S[k] = geo[20 + k]
+        E[k] = geo[20 + k] + geo[row] * e0 + geo[row + 1] * e1 + geo[row + 2] * e2
+        W[k] = geo[20 + k] + geo[row] * geo[23] + geo[row + 1] * geo[24] + geo[row + 2] * geo[25]
+    return _clear(kind, d, S, E, W, ru, re, rf, margin, tmp)
+
+
+ISOLATE_WIDTH = 1e-3
+"""Cells with a sign change narrower than this [rad] are solved by regula falsi (roots closer
+together than this may merge into one)."""
+DIP_WIDTH = 1e-7
+"""Cells without a sign change are not refined below this width [rad] (a dip into
+collision narrower than this is not resolved)."""
+
+
+@_njit()
+def _illinois(
+    kind: int,
+    d: Any,
+    geo: Any,
+    a: float,
+    w: float,
+    fa: float,
+    fb: float,
+    ru: float,
+    re: float,
+    rf: float,
+    margin: float,
+    S: Any,
+    E: Any,
+    W: Any,
+    tmp: Any,
+    tol: float,
+) -> float:
+    lo, hi = a, a + w
+    side = 0
+    x = 0.5 * (lo + hi)
+    for _ in range(100):
+        if hi - lo < tol:
+            break
+        x = (lo * fb - hi * fa) / (fb - fa) if fb != fa else 0.5 * (lo + hi)
+        if not (lo < x < hi):
+            x = 0.5 * (lo + hi)
+        fx = _clear_at(kind, d, geo, x, ru, re, rf, margin, S, E, W, tmp)
+        if (fx < 0) == (fb < 0):
+            hi, fb = x, fx
+            if side == -1:
+                fa *= 0.5
+            side = -1
+        else:
+            lo, fa = x, fx
+            if side == 1:
+                fb *= 0.5
+            side = 1
+        if fx == 0.0:
+            return x
+    return 0.5 * (lo + hi) if hi - lo < tol else x
+
+
+def _obstacle_rows(
+    kinds: Any,
+    data: Any,
+    geo: Any,
+    ok_rows: Any,
+    ru: float,
+    re: float,
+    rf: float,
+    margin: float,
+    grid: int,
+    tol: float,
+) -> Any:
+    N = geo.shape[0]
+    n_obs = kinds.shape[0]
+    roots = np.full((N, n_obs, MAX_OBSTACLE_ROOTS), np.nan)
+    start = np.zeros((N, n_obs), np.bool_)
+    h0 = TWO_PI / grid
+    for i in _prange(N):
+        if not ok_rows[i]:
+            continue
+        S = np.empty(3)
+        E = np.empty(3)
+        W = np.empty(3)
+        tmp = np.empty(9)
+        vals = np.empty(grid + 1)
+        # explicit stack of cells (a0, width, c0, c1)
+        st_a = np.empty(4096)
+        st_w = np.empty(4096)
+        st_c0 = np.empty(4096)
+        st_c1 = np.empty(4096)
+        found = np.empty(MAX_OBSTACLE_ROOTS * 4)
+        lip = geo[i, 1] * (1.0 + 1e-9) + 1e-15
+        lu = math.sqrt(geo[i, 0] ** 2 + geo[i, 1] ** 2)  # |E' - S'| = Lu for every alpha
+        for o in range(n_obs):
+            kind, d = kinds[o], data[o]
+            if kind == 0:
+                # every moving point is within Lu of S or within |W - E| of W: a sphere
+                # farther than that (plus the radii) is clear for every alpha
+                _clear_at(kind, d, geo[i], 0.0, ru, re, rf, margin, S, E, W, tmp)
+                lf = math.sqrt((E[0] - W[0]) ** 2 + (E[1] - W[1]) ** 2 + (E[2] - W[2]) ** 2)
+                ds = math.sqrt((d[0] - S[0]) ** 2 + (d[1] - S[1]) ** 2 + (d[2] - S[2]) ** 2)
+                dw = math.sqrt((d[0] - W[0]) ** 2 + (d[1] - W[1]) ** 2 + (d[2] - W[2]) ** 2)
+                rmax = max(ru, re, rf)
+                if min(ds - lu, dw - lf) - rmax - d[3] - margin > 0:
+                    continue
+            for k in range(grid + 1):
+                vals[k] = _clear_at(
+                    kind, d, geo[i], -math.pi + k * h0, ru, re, rf, margin, S, E, W, tmp
+                )
+            start[i, o] = vals[0] < 0
+            top = 0
+            for k in range(grid - 1, -1, -1):
+                st_a[top] = -math.pi + k * h0
+                st_w[top] = h0
+                st_c0[top] = vals[k]
+                st_c1[top] = vals[k + 1]
+                top += 1
+            nf = 0
+            while top > 0:
+                top -= 1
+                a0, w, c0, c1 = st_a[top], st_w[top], st_c0[top], st_c1[top]
+                if c0 + c1 > lip * w or c0 + c1 < -lip * w:
+                    continue
+                change = (c0 < 0) != (c1 < 0)
+                if change and (w < ISOLATE_WIDTH or w < tol):
+                    # one crossing isolated to a small cell: Illinois regula falsi to tol
+                    if nf < found.shape[0]:
+                        found[nf] = _illinois(
+                            kind, d, geo[i], a0, w, c0, c1, ru, re, rf, margin, S, E, W, tmp, tol
+                        )
+                        nf += 1
+                    continue
+                if not change and w < DIP_WIDTH:
+                    continue
+                if top + 2 > st_a.shape[0]:
+                    continue
+                mid = a0 + w / 2.0
+                cm = _clear_at(kind, d, geo[i], mid, ru, re, rf, margin, S, E, W, tmp)
+                # push the right half first so the left one is processed first (sorted roots)
+                st_a[top], st_w[top], st_c0[top], st_c1[top] = mid, w / 2.0, cm, c1
+                top += 1
+                st_a[top], st_w[top], st_c0[top], st_c1[top] = a0, w / 2.0, c0, cm
+                top += 1
+            for k in range(min(nf, MAX_OBSTACLE_ROOTS)):
+                roots[i, o, k] = found[k]
+    return roots, start
+
+
+_obstacles_par = _njit(parallel=True)(_obstacle_rows)
+_obstacles_ser = _njit()(_obstacle_rows)
+
+
+def pack_obstacles(obstacles: Any) -> tuple[Any, Array]:
+    """Obstacles as ``kinds (n,)`` and ``data (n, 17)`` for :func:`obstacle_roots`."""
+    from core.obstacles import Box, Capsule, Sphere
+
+    kinds = np.zeros(len(obstacles), np.int64)
+    data = np.zeros((len(obstacles), 17))
+    for k, ob in enumerate(obstacles):
+        if isinstance(ob, Sphere):
+            kinds[k] = 0
+            data[k, :3], data[k, 3] = ob.center, ob.radius
+        elif isinstance(ob, Capsule):
+            kinds[k] = 1
+            data[k, :3], data[k, 3:6], data[k, 6] = ob.a, ob.b, ob.radius
+        elif isinstance(ob, Box):
+            kinds[k] = 2
+            data[k, :3], data[k, 3:6] = ob.center, ob.size / 2.0
+            data[k, 6:15] = np.asarray(ob.rotation).ravel()
+        else:
+            raise TypeError(f"unknown obstacle type {type(ob).__name__}")
+    return kinds, data
+
+
+def obstacle_roots(
+    obstacles: Any,
+    geo: Array,
+    ok_rows: Any,
+    radii: tuple[float, float, float],
+    margin: float,
+    *,
+    grid: int = 16,
+    tol: float = 1e-11,
+) -> list[tuple[Array, Any]]:
+    """Sign changes of each obstacle's clearance on each target's circle (compiled version
+    of :func:`core.redundancy.obstacle_boundaries`): one ``(roots (N, M), start (N,))`` per
+    obstacle. ``geo (N, 26)``: a_c, r, n, u, v, R_sh (row-major), p_sh, W' per target."""
+    kinds, data = pack_obstacles(obstacles)
+    N = geo.shape[0]
+    kern = _obstacles_par if N >= PARALLEL_MIN_ROWS else _obstacles_ser
+    roots, start = kern(
+        kinds,
+        data,
+        np.ascontiguousarray(geo),
+        ok_rows,
+        radii[0],
+        radii[1],
+        radii[2],
+        margin,
+        grid,
+        tol,
     )
+    out = []
+    for o in range(len(obstacles)):
+        r = roots[:, o]
+        used = int(np.max(np.sum(~np.isnan(r), axis=1))) if N else 0
+        out.append((r[:, : max(used, 1)].copy(), start[:, o].copy()))
+    return out
