@@ -33,6 +33,7 @@ from api_schemas.obstacles import MAX_OBSTACLES, ObstacleModel, obstacles_to_cor
 from api_schemas.robots import RobotRef
 from core.chain import Chain
 from core.errors import ChainError
+from core.ik import STATUS_CODES, IKBatch
 from core.ik_types import IKResult, Targets
 from core.presets import DEFAULT_WRIST_BEND
 
@@ -414,3 +415,61 @@ def ik_results(results: Sequence[IKResult]) -> list[dict[str, Any]]:
         }
         for r in results
     ]
+
+
+def ik_results_batch(batch: IKBatch) -> list[dict[str, Any]]:
+    """The same wire results as :func:`ik_results`, built straight from the arrays of a
+    closed-form :class:`~core.ik.IKBatch` (no per-solution objects; NaN becomes null)."""
+    N = len(batch)
+    status = [STATUS_CODES[s].value for s in batch.status.tolist()]
+    count = batch.count.tolist()
+    joints = batch.joints.tolist()
+    alpha = batch.alpha.tolist()
+    branch = batch.branch.tolist()
+    ep = batch.position_error.tolist()
+    er = batch.orientation_error.tolist()
+    sf = batch.solution_feasible
+    sf_lo, sf_hi, sf_n = sf.lo.tolist(), sf.hi.tolist(), sf.count.tolist()
+    f_lo, f_hi, f_n = (
+        batch.feasible.lo.tolist(),
+        batch.feasible.hi.tolist(),
+        batch.feasible.count.tolist(),
+    )
+    forbidden: list[list[dict[str, Any]]] = [[] for _ in range(N)]
+    for source, arcs in batch.forbidden:
+        rows = np.flatnonzero(arcs.count > 0)
+        if not rows.size:
+            continue
+        lo, hi, cnt = arcs.lo[rows].tolist(), arcs.hi[rows].tolist(), arcs.count[rows].tolist()
+        for j, i in enumerate(rows.tolist()):
+            forbidden[i].extend(
+                {"source": source, "interval": [lo[j][k], hi[j][k]]} for k in range(cnt[j])
+            )
+    out: list[dict[str, Any]] = []
+    for i in range(N):
+        sols = []
+        for k in range(count[i]):
+            b = branch[i][k]
+            n = sf_n[i][k]
+            sols.append(
+                {
+                    "joints": joints[i][k],
+                    "alpha": alpha[i][k],
+                    "branch": {"shoulder": b[0], "elbow": b[1], "wrist": b[2]},
+                    "position_error": ep[i][k],
+                    "orientation_error": er[i][k],
+                    "alpha_feasible": [[sf_lo[i][k][m], sf_hi[i][k][m]] for m in range(n)],
+                }
+            )
+        out.append(
+            {
+                "status": status[i],
+                "solutions": sols,
+                "alpha_feasible": [[f_lo[i][m], f_hi[i][m]] for m in range(f_n[i])],
+                "alpha_forbidden": forbidden[i],
+                "message": batch.message[i],
+                "trunk": batch.trunk[i].item(),
+                "shoulder": batch.shoulder[i].item(),
+            }
+        )
+    return out

@@ -12,10 +12,12 @@ import orjson
 
 from api_schemas.common import provenance
 from api_schemas.fk import check_width, fk_response, parse_fk_request
-from api_schemas.ik import ik_call, ik_results, parse_ik_request
+from api_schemas.ik import ik_call, ik_results, ik_results_batch, parse_ik_request
 from api_schemas.robots import resolve_robot
 from core import fk as core_fk
 from core import ik as core_ik
+from core.arm import arm_geometry
+from core.kernels import fk_poses
 from core.chain import Chain
 from service.catalog import RobotCatalog
 from service.errors import BodyDecodeError
@@ -89,7 +91,7 @@ def forward_kinematics(body: bytes, *, catalog: RobotCatalog, max_rows: int) -> 
     elif query.options.jacobian == "body":
         jac = core_fk.jacobian_body(chain, q)
     return fk_response(
-        core_fk.fk(chain, q),
+        fk_poses(chain, q),
         link_frames=links,
         jacobians=jac,
         provenance=_provenance(chain, catalog, FK_SOLVER, {}),
@@ -101,11 +103,16 @@ def inverse_kinematics(body: bytes, *, catalog: RobotCatalog, max_targets: int) 
     query = parse_ik_request(decode_json(body), max_targets=max_targets)
     chain = resolve_robot(query.options.robot, catalog.get)
     call = ik_call(query, chain)
-    results = core_ik.solve(call.chain, call.targets, **call.kwargs)
-    solvers = sorted({r.solver for r in results})
+    if arm_geometry(call.chain) is not None:
+        kwargs = {k: v for k, v in call.kwargs.items() if k != "rng"}
+        batch = core_ik.solve_batch(call.chain, call.targets, **kwargs)
+        wire = ik_results_batch(batch)
+        solver = batch.solver
+    else:
+        results = core_ik.solve(call.chain, call.targets, **call.kwargs)
+        wire = ik_results(results)
+        solver = "+".join(sorted({r.solver for r in results})) or "numerical"
     return {
-        "results": ik_results(results),
-        "provenance": _provenance(
-            call.chain, catalog, "+".join(solvers) or "closed_form", ik_tolerances()
-        ),
+        "results": wire,
+        "provenance": _provenance(call.chain, catalog, solver, ik_tolerances()),
     }
