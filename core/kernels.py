@@ -212,7 +212,7 @@ def fk_poses(chain: Chain, q: ArrayLike, *, parallel: bool = True) -> Array:
     Args:
         chain: the model (revolute and prismatic joints).
         q: joint values ``(..., n)``.
-        parallel: split the batch over numba's threads (GNU OpenMP is not fork-safe: a
+        parallel: split batches of 4096 or more over numba's threads (GNU OpenMP is not fork-safe: a
             process that forks after a parallel call should pass False).
 
     Raises:
@@ -224,7 +224,7 @@ def fk_poses(chain: Chain, q: ArrayLike, *, parallel: bool = True) -> Array:
     batch = qa.shape[:-1]
     qf = np.ascontiguousarray(qa.reshape(-1, chain.dof))
     out = np.empty((qf.shape[0], 4, 4))
-    kernel = _fk_parallel if parallel and qf.shape[0] > 1 else _fk_serial
+    kernel = _fk_parallel if parallel and qf.shape[0] >= 4096 else _fk_serial
     kernel(qf, *_chain_arrays(chain), out)
     return out.reshape(*batch, 4, 4)
 
