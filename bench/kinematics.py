@@ -341,7 +341,7 @@ def main() -> None:
     except ImportError:
         pass
 
-    # ---------------- IK with sectors (core.ik, numpy)
+    # ---------------- IK with sectors (core.ik)
     qs = random_joints(chain, n_sect, rng, inside=True)
     Tsec = Targets.from_poses(kernels.fk_poses(chain, qs))
     centres = rng.uniform([-0.6, -0.3, 0.0], [0.6, 0.9, 1.0], (10, 3))
@@ -354,9 +354,26 @@ def main() -> None:
         res[0] = solve_batch(chain, Tsec, trunk=qs[:, 0], shoulder=qs[:, 1],
                              obstacles=obstacles)  # type: ignore[assignment]
 
+    from core import sector_kernel
+
+    kind = "compiled arcs" if sector_kernel.HAVE_NUMBA else "numpy"
+
+    def limits_only() -> None:
+        solve_batch(chain, Tsec, trunk=qs[:, 0], shoulder=qs[:, 1])
+
+    b, m = timeit(limits_only, max(1, rep // 2))
+    rows.append(Row("IK with limits (8 branches, best)", f"ours core.ik.solve_batch ({kind})",
+                    n_sect, b, m, "targets", "all joint-limit arcs, wrist bend, sources"))
     b, m = timeit(sectors, max(1, rep // 2))
-    rows.append(Row("IK with limits + 10 sphere sectors", "ours core.ik.solve_batch (numpy)",
+    rows.append(Row("IK with limits + 10 sphere sectors", f"ours core.ik.solve_batch ({kind})",
                     n_sect, b, m, "targets", "all joint-limit arcs, wrist bend, 10 spheres"))
+
+    def one_target() -> None:
+        solve_batch(chain, Tsec.rows(slice(0, 1)), trunk=qs[:1, 0], shoulder=qs[:1, 1])
+
+    b, m = timeit(one_target, max(1, rep // 2))
+    rows.append(Row("IK with limits, single target", f"ours core.ik.solve_batch ({kind})",
+                    1, b, m, "latency", "numpy call overhead dominates"))
     batch = res[0]
     assert batch is not None
     okm = batch.status == 0  # type: ignore[attr-defined]
