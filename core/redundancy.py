@@ -114,6 +114,41 @@ def _entry(C: Array, A: Array, B: Array, i: int, j: int, ca: Array, sa: Array) -
     return C[:, i, j, None] + A[:, i, j, None] * ca + B[:, i, j, None] * sa
 
 
+def _triple(
+    M: tuple[Array, Array, Array],
+    ca: Array,
+    sa: Array,
+    sign: int,
+    prev: Array,
+    refine: bool,
+) -> tuple[Array, Array, Array]:
+    """(roll, pitch, roll) of one S-R-S triple from the affine rotation ``M0 + cos M1 + sin M2``
+    (the shoulder triple th3-th5 of R05, or the wrist triple th7-th9 of R_w)."""
+    P, Q, K = M
+    m01, m11, m21 = (_entry(P, Q, K, i, 1, ca, sa) for i in range(3))
+    s_abs = np.hypot(m01, m21)
+    pitch = sign * np.arctan2(s_abs, m11)
+    sing = s_abs < SINGULAR_SIN
+    first = np.where(sing, prev, np.arctan2(sign * m21, -sign * m01))
+    exact: Array | None = None
+    if refine or np.any(sing):
+        # last roll from (Ry Rz)^T R = Ry: exact for the first roll and pitch chosen
+        c1, s1, c2, s2 = np.cos(first), np.sin(first), np.cos(pitch), np.sin(pitch)
+        x0, x2 = (
+            c2 * c1 * _entry(P, Q, K, 0, j, ca, sa)
+            + s2 * _entry(P, Q, K, 1, j, ca, sa)
+            - c2 * s1 * _entry(P, Q, K, 2, j, ca, sa)
+            for j in (0, 2)
+        )
+        exact = np.arctan2(x2, x0)
+    if refine and exact is not None:
+        return first, pitch, exact
+    last = np.arctan2(sign * _entry(P, Q, K, 1, 2, ca, sa), sign * _entry(P, Q, K, 1, 0, ca, sa))
+    if exact is not None:
+        last = np.where(sing, exact, last)
+    return first, pitch, last
+
+
 def joints_at(
     aff: AffineArm,
     alpha: Array,
@@ -135,54 +170,9 @@ def joints_at(
     arcs, where only the joint values matter).
     """
     ca, sa = np.cos(alpha), np.sin(alpha)
-    P, Q, K = aff.P, aff.Q, aff.K
     pv = np.zeros((alpha.shape[0], 7)) if prev is None else prev
-    m01, m11, m21 = (_entry(P, Q, K, i, 1, ca, sa) for i in range(3))
-    s4 = np.hypot(m01, m21)
-    th4 = shoulder * np.arctan2(s4, m11)
-    sing4 = s4 < SINGULAR_SIN
-    th3 = np.where(sing4, pv[:, 0, None], np.arctan2(shoulder * m21, -shoulder * m01))
-    if refine or np.any(sing4):
-        # th5 from (Ry3 Rz4)^T R05 = Ry5: exact for the th3, th4 chosen (singular or not)
-        c3, s3, c4, s4s = np.cos(th3), np.sin(th3), np.cos(th4), np.sin(th4)
-        m = [
-            c4 * c3 * _entry(P, Q, K, 0, j, ca, sa)
-            + s4s * _entry(P, Q, K, 1, j, ca, sa)
-            - c4 * s3 * _entry(P, Q, K, 2, j, ca, sa)
-            for j in (0, 2)
-        ]
-        th5_exact = np.arctan2(m[1], m[0])
-    if refine:
-        th5 = th5_exact
-    else:
-        th5 = np.arctan2(
-            shoulder * _entry(P, Q, K, 1, 2, ca, sa), shoulder * _entry(P, Q, K, 1, 0, ca, sa)
-        )
-        if np.any(sing4):
-            th5 = np.where(sing4, th5_exact, th5)
-    C, A, B = aff.Cw, aff.Aw, aff.Bw
-    w01, w11, w21 = (_entry(C, A, B, i, 1, ca, sa) for i in range(3))
-    s8 = np.hypot(w01, w21)
-    th8 = wrist * np.arctan2(s8, w11)
-    sing8 = s8 < SINGULAR_SIN
-    th7 = np.where(sing8, pv[:, 4, None], np.arctan2(wrist * w21, -wrist * w01))
-    if refine or np.any(sing8):
-        c7, s7, c8, s8s = np.cos(th7), np.sin(th7), np.cos(th8), np.sin(th8)
-        mw = [
-            c8 * c7 * _entry(C, A, B, 0, j, ca, sa)
-            + s8s * _entry(C, A, B, 1, j, ca, sa)
-            - c8 * s7 * _entry(C, A, B, 2, j, ca, sa)
-            for j in (0, 2)
-        ]
-        th9_exact = np.arctan2(mw[1], mw[0])
-    if refine:
-        th9 = th9_exact
-    else:
-        th9 = np.arctan2(
-            wrist * _entry(C, A, B, 1, 2, ca, sa), wrist * _entry(C, A, B, 1, 0, ca, sa)
-        )
-        if np.any(sing8):
-            th9 = np.where(sing8, th9_exact, th9)
+    th3, th4, th5 = _triple((aff.P, aff.Q, aff.K), ca, sa, shoulder, pv[:, 0, None], refine)
+    th7, th8, th9 = _triple((aff.Cw, aff.Aw, aff.Bw), ca, sa, wrist, pv[:, 4, None], refine)
     th9 = np.where(five_d[:, None], hand_roll[:, None], th9)
     th6 = np.broadcast_to(aff.th6[:, None], alpha.shape)
     q = np.stack([th3, th4, th5, th6, th7, th8, th9], axis=-1)

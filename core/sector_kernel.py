@@ -85,76 +85,6 @@ def _ent(C: Any, i: int, j: int, M0: int, ca: float, sa: float) -> float:
 
 
 @_njit()
-def _joints(
-    C: Any,
-    th6: float,
-    sh: int,
-    wr: int,
-    five: bool,
-    roll: float,
-    pv3: float,
-    pv7: float,
-    alpha: float,
-    out: Any,
-) -> None:
-    """th3..th9 at alpha (the non-refined formulas of core.redundancy.joints_at)."""
-    ca, sa = math.cos(alpha), math.sin(alpha)
-    m01 = _ent(C, 0, 1, 0, ca, sa)
-    m11 = _ent(C, 1, 1, 0, ca, sa)
-    m21 = _ent(C, 2, 1, 0, ca, sa)
-    s4 = math.hypot(m01, m21)
-    th4 = sh * math.atan2(s4, m11)
-    if s4 < SINGULAR_SIN:
-        th3 = pv3
-        c3, s3, c4, s4s = math.cos(th3), math.sin(th3), math.cos(th4), math.sin(th4)
-        a0 = (
-            c4 * c3 * _ent(C, 0, 0, 0, ca, sa)
-            + s4s * _ent(C, 1, 0, 0, ca, sa)
-            - c4 * s3 * _ent(C, 2, 0, 0, ca, sa)
-        )
-        a2 = (
-            c4 * c3 * _ent(C, 0, 2, 0, ca, sa)
-            + s4s * _ent(C, 1, 2, 0, ca, sa)
-            - c4 * s3 * _ent(C, 2, 2, 0, ca, sa)
-        )
-        th5 = math.atan2(a2, a0)
-    else:
-        th3 = math.atan2(sh * m21, -sh * m01)
-        th5 = math.atan2(sh * _ent(C, 1, 2, 0, ca, sa), sh * _ent(C, 1, 0, 0, ca, sa))
-    w01 = _ent(C, 0, 1, 3, ca, sa)
-    w11 = _ent(C, 1, 1, 3, ca, sa)
-    w21 = _ent(C, 2, 1, 3, ca, sa)
-    s8 = math.hypot(w01, w21)
-    th8 = wr * math.atan2(s8, w11)
-    if s8 < SINGULAR_SIN:
-        th7 = pv7
-        c7, s7, c8, s8s = math.cos(th7), math.sin(th7), math.cos(th8), math.sin(th8)
-        b0 = (
-            c8 * c7 * _ent(C, 0, 0, 3, ca, sa)
-            + s8s * _ent(C, 1, 0, 3, ca, sa)
-            - c8 * s7 * _ent(C, 2, 0, 3, ca, sa)
-        )
-        b2 = (
-            c8 * c7 * _ent(C, 0, 2, 3, ca, sa)
-            + s8s * _ent(C, 1, 2, 3, ca, sa)
-            - c8 * s7 * _ent(C, 2, 2, 3, ca, sa)
-        )
-        th9 = math.atan2(b2, b0)
-    else:
-        th7 = math.atan2(wr * w21, -wr * w01)
-        th9 = math.atan2(wr * _ent(C, 1, 2, 3, ca, sa), wr * _ent(C, 1, 0, 3, ca, sa))
-    if five:
-        th9 = roll
-    out[0] = _wrap(th3)
-    out[1] = _wrap(th4)
-    out[2] = _wrap(th5)
-    out[3] = _wrap(th6)
-    out[4] = _wrap(th7)
-    out[5] = _wrap(th8)
-    out[6] = _wrap(th9)
-
-
-@_njit()
 def _add_roots(a: float, b: float, c: float, buf: Any, m: int) -> int:
     rho = math.hypot(a, b)
     if rho > 1e-14 and abs(c) <= rho * (1 + 1e-12):
@@ -326,43 +256,6 @@ def _union_row(lo: Any, hi: Any, cnt: Any, ulo: Any, uhi: Any) -> int:
 
 
 @_njit()
-def _feasible_mid(
-    C: Any,
-    th6: float,
-    sh: int,
-    wr: int,
-    five: bool,
-    roll: float,
-    pv3: float,
-    pv7: float,
-    alpha: float,
-    lim: Any,
-    q: Any,
-) -> bool:
-    """Whether every arm joint is inside its limits at alpha (early exit)."""
-    if not _inside(_wrap(th6), lim[3, 0], lim[3, 1]):
-        return False
-    ca, sa = math.cos(alpha), math.sin(alpha)
-    m01 = _ent(C, 0, 1, 0, ca, sa)
-    m11 = _ent(C, 1, 1, 0, ca, sa)
-    m21 = _ent(C, 2, 1, 0, ca, sa)
-    s4 = math.hypot(m01, m21)
-    if not _inside(_wrap(sh * math.atan2(s4, m11)), lim[1, 0], lim[1, 1]):
-        return False
-    w01 = _ent(C, 0, 1, 3, ca, sa)
-    w11 = _ent(C, 1, 1, 3, ca, sa)
-    w21 = _ent(C, 2, 1, 3, ca, sa)
-    s8 = math.hypot(w01, w21)
-    if not _inside(_wrap(wr * math.atan2(s8, w11)), lim[5, 0], lim[5, 1]):
-        return False
-    _joints(C, th6, sh, wr, five, roll, pv3, pv7, alpha, q)
-    for jj in range(7):  # noqa: SIM110 - numba compiles loops, not generators
-        if not _inside(q[jj], lim[jj, 0], lim[jj, 1]):
-            return False
-    return True
-
-
-@_njit()
 def _pair(
     a: float,
     b: float,
@@ -494,6 +387,35 @@ def _branch_kernel(
                     cnt[i, b] = _runs(buf, widths, state[b], m, lo[i, b], hi[i, b])
         ucnt[i] = _union_row(lo[i], hi[i], cnt[i], ulo[i], uhi[i])
     return lo, hi, cnt, jlw, ulo, uhi, ucnt
+
+
+@_njit()
+def _joints(
+    C: Any,
+    th6: float,
+    sh: int,
+    wr: int,
+    five: bool,
+    roll: float,
+    pv3: float,
+    pv7: float,
+    alpha: float,
+    out: Any,
+) -> None:
+    """th3..th9 at alpha on one branch (the arc-classification formulas of
+    core.redundancy.joints_at), into ``out (7,)``."""
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    for base, k0, sign, prev in ((0, 0, sh, pv3), (3, 4, wr, pv7)):
+        m01 = _ent(C, 0, 1, base, ca, sa)
+        m11 = _ent(C, 1, 1, base, ca, sa)
+        m21 = _ent(C, 2, 1, base, ca, sa)
+        s_abs = math.hypot(m01, m21)
+        first = math.atan2(m21, -m01)
+        last = math.atan2(_ent(C, 1, 2, base, ca, sa), _ent(C, 1, 0, base, ca, sa))
+        _pair(first, last, s_abs < SINGULAR_SIN, prev, C, base, ca, sa, sign, s_abs, m11, out, k0)
+    out[3] = _wrap(th6)
+    if five:
+        out[6] = _wrap(roll)
 
 
 def _forbidden_kernel(
