@@ -17,8 +17,8 @@ from api_schemas.robots import resolve_robot
 from core import fk as core_fk
 from core import ik as core_ik
 from core.arm import arm_geometry
-from core.kernels import fk_poses
 from core.chain import Chain
+from core.kernels import fk_poses
 from service.catalog import RobotCatalog
 from service.errors import BodyDecodeError
 
