@@ -113,8 +113,16 @@ def eaik_robot(chain: Chain, locked: list[tuple[int, float]]) -> object:
     return EAIK.Robot(H, P, chain.home[:3, :3], locked, True)
 
 
-def pin_clik(model: object, data: object, fid: int, target: object, q0: np.ndarray,
-             *, tol: float = 1e-10, iters: int = 100) -> tuple[np.ndarray, bool]:
+def pin_clik(
+    model: object,
+    data: object,
+    fid: int,
+    target: object,
+    q0: np.ndarray,
+    *,
+    tol: float = 1e-10,
+    iters: int = 100,
+) -> tuple[np.ndarray, bool]:
     """Damped least-squares IK in pinocchio (LOCAL frame error, 6-D)."""
     import pinocchio as pin
 
@@ -166,8 +174,7 @@ def main() -> None:
     # ---------------- FK
     q = random_joints(chain, n_fk, rng, inside=False)
     b, m = timeit(lambda: kernels.fk_poses(chain, q, parallel=True), rep)
-    rows.append(Row("FK batched", f"ours numba, parallel ({threads} threads)", n_fk, b, m,
-                    "poses"))
+    rows.append(Row("FK batched", f"ours numba, parallel ({threads} threads)", n_fk, b, m, "poses"))
     b, m = timeit(lambda: kernels.fk_poses(chain, q, parallel=False), rep)
     rows.append(Row("FK batched", "ours numba, 1 thread", n_fk, b, m, "poses"))
     qn = q[:n_np]
@@ -198,14 +205,34 @@ def main() -> None:
                     pin.forwardKinematics(model, data, x)
 
             b, m = timeit(pin_fk, rep)
-            rows.append(Row("FK batched", f"pinocchio {pin.__version__} framesForwardKinematics "
-                            "(Python loop)", n_loop, b, m, "poses", "no batch API"))
+            rows.append(
+                Row(
+                    "FK batched",
+                    f"pinocchio {pin.__version__} framesForwardKinematics (Python loop)",
+                    n_loop,
+                    b,
+                    m,
+                    "poses",
+                    "no batch API",
+                )
+            )
             b, m = timeit(pin_fk_joint, rep)
-            rows.append(Row("FK batched", "pinocchio forwardKinematics, joints only (loop)",
-                            n_loop, b, m, "poses", "tool frame not updated"))
+            rows.append(
+                Row(
+                    "FK batched",
+                    "pinocchio forwardKinematics, joints only (loop)",
+                    n_loop,
+                    b,
+                    m,
+                    "poses",
+                    "tool frame not updated",
+                )
+            )
             pin.framesForwardKinematics(model, data, ql[0])
-            notes.append("pinocchio tool pose vs ours: "
-                         f"{np.abs(data.oMf[fid].homogeneous - fk_ref[0]).max():.1e}.")
+            notes.append(
+                "pinocchio tool pose vs ours: "
+                f"{np.abs(data.oMf[fid].homogeneous - fk_ref[0]).max():.1e}."
+            )
         except ImportError:
             notes.append("pinocchio not installed: skipped.")
         try:
@@ -217,8 +244,17 @@ def main() -> None:
             n_rtb = n_loop
             qr = q[:n_rtb]
             b, m = timeit(lambda: robot.fkine(qr), rep)
-            rows.append(Row("FK batched", f"roboticstoolbox {rtb.__version__} fkine "
-                            "(array of q)", n_rtb, b, m, "poses", "Robot.URDF of the same URDF"))
+            rows.append(
+                Row(
+                    "FK batched",
+                    f"roboticstoolbox {rtb.__version__} fkine (array of q)",
+                    n_rtb,
+                    b,
+                    m,
+                    "poses",
+                    "Robot.URDF of the same URDF",
+                )
+            )
             Tr = np.asarray(robot.fkine(qr[:100]).A)
             err = np.abs(Tr - fk_ref[:100]).max()
             notes.append(f"roboticstoolbox tool pose vs ours: {err:.1e}.")
@@ -239,8 +275,17 @@ def main() -> None:
                 eaik_fk.fwdkin(x)  # type: ignore[attr-defined]
 
         b, m = timeit(eaik_fwd, rep)
-        rows.append(Row("FK batched", "eaik fwdkin (Python loop)", n_loop, b, m, "poses",
-                        "th1, th2, th5 locked (6R)"))
+        rows.append(
+            Row(
+                "FK batched",
+                "eaik fwdkin (Python loop)",
+                n_loop,
+                b,
+                m,
+                "poses",
+                "th1, th2, th5 locked (6R)",
+            )
+        )
         have_eaik = True
     except ImportError:
         have_eaik = False
@@ -253,25 +298,48 @@ def main() -> None:
     alpha, _ = alpha_of(g, beta, gamma, qi[:, 2:])
     alpha = np.nan_to_num(alpha)
     b, m = timeit(lambda: kernels.arm_ik_fixed_alpha(g, beta, gamma, Ti, alpha), rep)
-    rows.append(Row("IK fixed alpha, 8 branches, FK-verified", f"ours numba, parallel "
-                    f"({threads} threads)", n_ik, b, m, "targets"))
-    b, m = timeit(lambda: kernels.arm_ik_fixed_alpha(g, beta, gamma, Ti, alpha, parallel=False),
-                  rep)
-    rows.append(Row("IK fixed alpha, 8 branches, FK-verified", "ours numba, 1 thread", n_ik, b,
-                    m, "targets"))
+    rows.append(
+        Row(
+            "IK fixed alpha, 8 branches, FK-verified",
+            f"ours numba, parallel ({threads} threads)",
+            n_ik,
+            b,
+            m,
+            "targets",
+        )
+    )
+    b, m = timeit(
+        lambda: kernels.arm_ik_fixed_alpha(g, beta, gamma, Ti, alpha, parallel=False), rep
+    )
+    rows.append(
+        Row(
+            "IK fixed alpha, 8 branches, FK-verified", "ours numba, 1 thread", n_ik, b, m, "targets"
+        )
+    )
     sl = slice(0, n_np)
-    b, m = timeit(lambda: kernels.arm_ik_fixed_alpha_numpy(g, beta[sl], gamma[sl], Ti[sl],
-                                                          alpha[sl]), rep)
-    rows.append(Row("IK fixed alpha, 8 branches, FK-verified", "ours numpy (core.arm.solve_arm)",
-                    n_np, b, m, "targets"))
+    b, m = timeit(
+        lambda: kernels.arm_ik_fixed_alpha_numpy(g, beta[sl], gamma[sl], Ti[sl], alpha[sl]), rep
+    )
+    rows.append(
+        Row(
+            "IK fixed alpha, 8 branches, FK-verified",
+            "ours numpy (core.arm.solve_arm)",
+            n_np,
+            b,
+            m,
+            "targets",
+        )
+    )
     Q, ok, _, _ = kernels.arm_ik_fixed_alpha(g, beta, gamma, Ti, alpha)
     nchk = min(n_ik, 100_000)
     Tq = kernels.fk_poses(chain, Q[:nchk].reshape(-1, 9)).reshape(nchk, 8, 4, 4)
     e_pos = np.linalg.norm(Tq[..., :3, 3] - Ti[:nchk, None, :3, 3], axis=-1).max()
     e_rot = rotation_angle(np.swapaxes(Tq[..., :3, :3], -1, -2) @ Ti[:nchk, None, :3, :3]).max()
-    notes.append(f"IK fixed alpha: {ok.mean() * 100:.3f} % of the {n_ik} x 8 solutions verified; "
-                 f"FK(IK) by core.fk over {nchk} x 8: max position error {e_pos:.1e} m, "
-                 f"max rotation error {e_rot:.1e} rad.")
+    notes.append(
+        f"IK fixed alpha: {ok.mean() * 100:.3f} % of the {n_ik} x 8 solutions verified; "
+        f"FK(IK) by core.fk over {nchk} x 8: max position error {e_pos:.1e} m, "
+        f"max rotation error {e_rot:.1e} rad."
+    )
 
     if have_eaik:
         # EAIK solves 6R analytically: lock trunk, shoulder and the upper-arm roll th5 (the
@@ -288,22 +356,40 @@ def main() -> None:
             er.calculate_IK_batched(Tl, int(threads) if threads != "-" else 2)  # type: ignore[attr-defined]
 
         b, m = timeit(eaik_batched, rep)
-        rows.append(Row("IK fixed alpha, 8 branches, FK-verified",
-                        f"eaik calculate_IK_batched ({threads} threads), th1, th2, th5 locked",
-                        n_loop, b, m, "targets", "6R analytic; no FK check inside"))
+        rows.append(
+            Row(
+                "IK fixed alpha, 8 branches, FK-verified",
+                f"eaik calculate_IK_batched ({threads} threads), th1, th2, th5 locked",
+                n_loop,
+                b,
+                m,
+                "targets",
+                "6R analytic; no FK check inside",
+            )
+        )
 
         def eaik_loop() -> None:
             for x in Tl:
                 er.calculate_IK(x)  # type: ignore[attr-defined]
 
         b, m = timeit(eaik_loop, rep)
-        rows.append(Row("IK single target", "eaik calculate_IK (th1, th2, th5 locked)", n_loop,
-                        b, m, "latency"))
+        rows.append(
+            Row(
+                "IK single target",
+                "eaik calculate_IK (th1, th2, th5 locked)",
+                n_loop,
+                b,
+                m,
+                "latency",
+            )
+        )
         sols = er.calculate_IK(Tl[0])  # type: ignore[attr-defined]
         Qe = np.asarray(sols.Q)
-        notes.append(f"eaik: {Qe.shape[0]} solutions for a 6R target, FK error "
-                     f"{np.abs(fk(chain, Qe) - Te[0]).max():.1e}; the locked th5 makes its "
-                     "redundancy parameter a joint, ours is the elbow angle alpha.")
+        notes.append(
+            f"eaik: {Qe.shape[0]} solutions for a 6R target, FK error "
+            f"{np.abs(fk(chain, Qe) - Te[0]).max():.1e}; the locked th5 makes its "
+            "redundancy parameter a joint, ours is the elbow angle alpha."
+        )
 
     # ---------------- single-target latency
     Ts = [np.ascontiguousarray(x) for x in Ti[:n_single]]
@@ -316,8 +402,17 @@ def main() -> None:
             kernels.arm_ik_single(g, bs[i], gs[i], Ts[i], als[i])
 
     b, m = timeit(single, rep)
-    rows.append(Row("IK single target", "ours arm_ik_single (8 branches, FK-verified)",
-                    n_single, b, m, "latency", "incl. Python call overhead"))
+    rows.append(
+        Row(
+            "IK single target",
+            "ours arm_ik_single (8 branches, FK-verified)",
+            n_single,
+            b,
+            m,
+            "latency",
+            "incl. Python call overhead",
+        )
+    )
 
     try:
         import pinocchio as pin
@@ -335,9 +430,17 @@ def main() -> None:
                 conv[0] += pin_clik(model, data, fid, tgts[i], seeds[i])[1]
 
         b, m = timeit(clik, max(1, rep // 2))
-        rows.append(Row("IK single target", "pinocchio damped least squares (reference)",
-                        n_clik, b, m, "latency",
-                        f"seed = truth + N(0, 0.3 rad); {conv[0]}/{n_clik} converged to 1e-10"))
+        rows.append(
+            Row(
+                "IK single target",
+                "pinocchio damped least squares (reference)",
+                n_clik,
+                b,
+                m,
+                "latency",
+                f"seed = truth + N(0, 0.3 rad); {conv[0]}/{n_clik} converged to 1e-10",
+            )
+        )
     except ImportError:
         pass
 
@@ -345,14 +448,14 @@ def main() -> None:
     qs = random_joints(chain, n_sect, rng, inside=True)
     Tsec = Targets.from_poses(kernels.fk_poses(chain, qs))
     centres = rng.uniform([-0.6, -0.3, 0.0], [0.6, 0.9, 1.0], (10, 3))
-    obstacles = [Sphere(c, float(r), id=f"s{i}")
-                 for i, (c, r) in enumerate(zip(centres, rng.uniform(0.03, 0.08, 10),
-                                                strict=True))]
+    obstacles = [
+        Sphere(c, float(r), id=f"s{i}")
+        for i, (c, r) in enumerate(zip(centres, rng.uniform(0.03, 0.08, 10), strict=True))
+    ]
     res = [None]
 
     def sectors() -> None:
-        res[0] = solve_batch(chain, Tsec, trunk=qs[:, 0], shoulder=qs[:, 1],
-                             obstacles=obstacles)  # type: ignore[assignment]
+        res[0] = solve_batch(chain, Tsec, trunk=qs[:, 0], shoulder=qs[:, 1], obstacles=obstacles)  # type: ignore[assignment]
 
     from core import sector_kernel
 
@@ -362,18 +465,45 @@ def main() -> None:
         solve_batch(chain, Tsec, trunk=qs[:, 0], shoulder=qs[:, 1])
 
     b, m = timeit(limits_only, max(1, rep // 2))
-    rows.append(Row("IK with limits (8 branches, best)", f"ours core.ik.solve_batch ({kind})",
-                    n_sect, b, m, "targets", "all joint-limit arcs, wrist bend, sources"))
+    rows.append(
+        Row(
+            "IK with limits (8 branches, best)",
+            f"ours core.ik.solve_batch ({kind})",
+            n_sect,
+            b,
+            m,
+            "targets",
+            "all joint-limit arcs, wrist bend, sources",
+        )
+    )
     b, m = timeit(sectors, max(1, rep // 2))
-    rows.append(Row("IK with limits + 10 sphere sectors", f"ours core.ik.solve_batch ({kind})",
-                    n_sect, b, m, "targets", "all joint-limit arcs, wrist bend, 10 spheres"))
+    rows.append(
+        Row(
+            "IK with limits + 10 sphere sectors",
+            f"ours core.ik.solve_batch ({kind})",
+            n_sect,
+            b,
+            m,
+            "targets",
+            "all joint-limit arcs, wrist bend, 10 spheres",
+        )
+    )
 
     def one_target() -> None:
         solve_batch(chain, Tsec.rows(slice(0, 1)), trunk=qs[:1, 0], shoulder=qs[:1, 1])
 
     b, m = timeit(one_target, max(1, rep // 2))
-    rows.append(Row("IK with limits, single target", f"ours core.ik.solve_batch ({kind})",
-                    1, b, m, "latency", "numpy call overhead dominates"))
+    rows.append(
+        Row(
+            "IK with limits, single target",
+            f"ours core.ik.solve_batch ({kind})",
+            1,
+            b,
+            m,
+            "latency",
+            "numpy call overhead dominates",
+        )
+    )
     batch = res[0]
     assert batch is not None
     okm = batch.status == 0  # type: ignore[attr-defined]
@@ -381,20 +511,25 @@ def main() -> None:
     Tchk = fk(chain, J)
     pos = np.linalg.norm(Tchk[:, :3, 3] - Tsec.position[okm], axis=1)
     rot = rotation_angle(np.swapaxes(Tchk[:, :3, :3], 1, 2) @ Tsec.rotation[okm])
-    notes.append(f"core.ik.solve_batch: {okm.mean() * 100:.1f} % ok, FK(IK) max position error "
-                 f"{pos.max() if pos.size else float('nan'):.1e} m, rotation "
-                 f"{rot.max() if rot.size else float('nan'):.1e} rad.")
+    notes.append(
+        f"core.ik.solve_batch: {okm.mean() * 100:.1f} % ok, FK(IK) max position error "
+        f"{pos.max() if pos.size else float('nan'):.1e} m, rotation "
+        f"{rot.max() if rot.size else float('nan'):.1e} rad."
+    )
 
     # ---------------- report
     print(f"command: {' '.join([Path(sys.executable).name, *sys.argv])}")
-    print(f"machine: {machine()}; Python {platform.python_version()}, numpy {np.__version__}, "
-          f"numba {'-' if not kernels.HAVE_NUMBA else numba.__version__} (threading layer "
-          f"{layer}, {threads} threads)")
+    print(
+        f"machine: {machine()}; Python {platform.python_version()}, numpy {np.__version__}, "
+        f"numba {'-' if not kernels.HAVE_NUMBA else numba.__version__} (threading layer "
+        f"{layer}, {threads} threads)"
+    )
     core = os.environ.get("OPENBLAS_CORETYPE")
     if core:
         print(f"note: OPENBLAS_CORETYPE={core} is set in the environment")
-    print(f"numba warmup (compile or load from cache): {warm:.2f} s; repeats: {rep} "
-          "(best and median)")
+    print(
+        f"numba warmup (compile or load from cache): {warm:.2f} s; repeats: {rep} (best and median)"
+    )
     print()
     print("| task | implementation | N | throughput / latency (best, median) | note |")
     print("|---|---|---:|---|---|")

@@ -112,8 +112,7 @@ def test_numpy_ik_recovers_joints(make: object) -> None:
     """The numpy path finds the generating joints among its 8 branches, FK-verified."""
     chain = make()  # type: ignore[operator]
     g, c = _arm_case(chain, N_IK, seed=7)
-    q, ok, pe, re = kernels.arm_ik_fixed_alpha_numpy(g, c["beta"], c["gamma"], c["T"],
-                                                      c["alpha"])
+    q, ok, pe, re = kernels.arm_ik_fixed_alpha_numpy(g, c["beta"], c["gamma"], c["T"], c["alpha"])
     assert q.shape == (N_IK, 8, chain.dof) and ok.shape == pe.shape == re.shape == (N_IK, 8)
     o = g.arm_offset
     d = _angle_diff(q[:, :, o:], c["q"][:, None, o:]).max(axis=2).min(axis=1)
@@ -219,8 +218,9 @@ def test_single_equals_batch() -> None:
         g, c = _arm_case(chain, 50, seed=11)
         batch = kernels.arm_ik_fixed_alpha(g, c["beta"], c["gamma"], c["T"], c["alpha"])
         for i in range(50):
-            one = kernels.arm_ik_single(g, float(c["beta"][i]), float(c["gamma"][i]),
-                                        c["T"][i], float(c["alpha"][i]))
+            one = kernels.arm_ik_single(
+                g, float(c["beta"][i]), float(c["gamma"][i]), c["T"][i], float(c["alpha"][i])
+            )
             assert one[0].shape == (1, 8, chain.dof)
             for a, b in zip(one, batch, strict=True):
                 assert np.array_equal(a[0], b[i], equal_nan=True)
@@ -233,8 +233,9 @@ def test_numpy_fallback_dispatch(no_numba: None) -> None:
     args = (g, c["beta"], c["gamma"], c["T"], c["alpha"])
     ref = kernels.arm_ik_fixed_alpha_numpy(*args)
     got = kernels.arm_ik_fixed_alpha(*args)
-    one = kernels.arm_ik_single(g, float(c["beta"][0]), float(c["gamma"][0]), c["T"][0],
-                                float(c["alpha"][0]))
+    one = kernels.arm_ik_single(
+        g, float(c["beta"][0]), float(c["gamma"][0]), c["T"][0], float(c["alpha"][0])
+    )
     for a, b, s in zip(got, ref, one, strict=True):
         assert np.array_equal(a, b, equal_nan=True)
         assert np.array_equal(s[0], b[0], equal_nan=True)

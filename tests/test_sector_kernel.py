@@ -61,8 +61,12 @@ def test_compiled_equals_numpy(case, monkeypatch):
         kw["seed"] = q + rng.normal(0, 0.05, q.shape)
         kw["alpha_policy"] = "nearest"
     elif case == "five_d":
-        t = Targets.from_5d(T[:, :3, 3], rng.uniform(-3, 3, 600), rng.uniform(-1.5, 1.5, 600),
-                            rng.uniform(-2, 2, 600))
+        t = Targets.from_5d(
+            T[:, :3, 3],
+            rng.uniform(-3, 3, 600),
+            rng.uniform(-1.5, 1.5, 600),
+            rng.uniform(-2, 2, 600),
+        )
     elif case == "all":
         kw["alpha"] = rng.uniform(-3, 3, 600)
         kw["branches"] = "all"

@@ -20,8 +20,11 @@ def test_batch_wire_equals_object_wire():
     q = rng.uniform(chain.limits[:, 0], chain.limits[:, 1], (300, 9))
     F = link_frames(chain, q[:1])
     t = Targets.from_poses(fk(chain, q))
-    for kw in ({}, {"branches": "all", "alpha": 0.4, "trunk": q[:, 0], "shoulder": q[:, 1]},
-               {"obstacles": [Sphere(F[0, 5, :3, 3], 0.05, "ball")]}):
+    for kw in (
+        {},
+        {"branches": "all", "alpha": 0.4, "trunk": q[:, 0], "shoulder": q[:, 1]},
+        {"obstacles": [Sphere(F[0, 5, :3, 3], 0.05, "ball")]},
+    ):
         b = solve_batch(chain, t, **kw)
         fast = orjson.dumps(ik_results_batch(b), option=orjson.OPT_SERIALIZE_NUMPY)
         slow = orjson.dumps(ik_results(b.results()), option=orjson.OPT_SERIALIZE_NUMPY)
