@@ -14,6 +14,7 @@ Coefficient layout: ``coef (N, 2, 6, 3, 3)`` holds P, Q, K, Cw, Aw, Bw (see
 
 from __future__ import annotations
 
+import importlib
 import math
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -21,14 +22,16 @@ from typing import Any, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-numba: Any
-try:  # pragma: no cover - exercised by whichever environment runs the tests
-    import numba
 
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover
-    numba = None
-    HAVE_NUMBA = False
+def _import_numba() -> Any:
+    try:
+        return importlib.import_module("numba")
+    except ImportError:  # pragma: no cover - exercised only where numba is missing
+        return None
+
+
+numba: Any = _import_numba()
+HAVE_NUMBA = numba is not None
 
 _F = TypeVar("_F", bound=Callable[..., Any])
 
