@@ -1,0 +1,1349 @@
+"""Attractor dynamics for reaching around obstacles (spec section 9), batched across runs.
+
+State per run: tool point x, heading u (unit 3-vector), path speed v and the redundancy
+angle alpha; trunk and shoulder are held at their start values for the whole trial (the
+"fixed per trial" choice of spec 9.6). Joint angles are not integrated: every step solves
+the closed-form IK on the run's branch, so the task pose never drifts.
+
+One explicit Euler step (spec 9.5), for all active runs at once:
+
+1. heading (vector form, 9.1): target attractor plus gated obstacle repellers measured from
+   the hand segment [wrist, tool] (so the hand that trails the tool is protected too);
+   path speed (9.2, recommended form); ``x_new = x + dt v u``;
+2. reach guard: if the wrist centre at ``x_new`` is out of reach, x is kept (counted);
+3. alpha is re-expressed for the new circle from the previous elbow position (the elbow
+   stays put, so the alpha reference singularity of spec 6.4 cannot move it: this is the
+   "continuity with prev" form of parallel transport);
+4. the feasible alpha arcs at ``x_new``: :func:`core.ik.solve_branch` (joint limits inset by
+   ``limit_margin``, the wrist bend, and ``singular_margin`` away from th4 = 0 and th8 = 0)
+   intersected with the arcs where the upper arm, elbow and forearm clear every obstacle by
+   ``arm_margin`` (grid of ``sector_grid`` alphas plus bisection; per-run obstacles);
+5. alpha dynamics (9.3 recommended): merged forbidden sectors (the complement of the arcs)
+   with edge repellers, the preference attractor and the rate limit; if no alpha is
+   feasible, alpha is held and the event counted;
+6. final IK at the new alpha on the branch with ``prev`` = the last joints; the step is
+   accepted only if the joints are inside the true limits and no joint moves faster than
+   ``max_joint_speed``. Otherwise the nearest feasible alpha is tried, then the flipped
+   shoulder / wrist branches (a crossing of th4 = 0 or th8 = 0 keeps th3 / th7 continuous),
+   and if nothing passes the tool step is rejected (x, alpha and the joints are kept;
+   counted as a ``held`` step).
+
+Velocities and accelerations come from backward differences of the joints, efforts from
+:func:`core.dynamics.inverse_dynamics` (gravity -z).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields
+from enum import Enum
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from core.arm import (
+    ArmGeometry,
+    Circle,
+    arm_fk,
+    arm_geometry,
+    circle,
+    shoulder_frame,
+    solve_arm,
+)
+from core.chain import Chain
+from core.collision import capsule_distance, link_capsules, link_segments, self_distances
+from core.dynamics import inverse_dynamics
+from core.errors import InputError
+from core.geometry import point_box_distance, segment_box_distance
+from core.ik import solve_branch
+from core.ik_types import Targets
+from core.intervals import member, partition, runs
+from core.obstacles import Box, Capsule, Obstacle, Sphere
+from core.presets import DEFAULT_WRIST_BEND
+
+__all__ = [
+    "AttractorParams",
+    "Trajectory",
+    "TrajectoryStatus",
+    "simulate",
+    "simulate_batch",
+    "trajectory_metrics",
+]
+
+Array = NDArray[np.float64]
+Bools = NDArray[np.bool_]
+TWO_PI = 2.0 * np.pi
+JUMP_SPEED = 10.0
+"""Joint speed [rad/s] above which a step counts as a configuration jump (spec 10.2)."""
+NEAR_SINGULAR_SIN = 0.05
+"""|sin th4| or |sin th8| below this counts as a near-singular step (spec 10.2)."""
+REFERENCE_SIN = math.sin(math.radians(5.0))
+"""|g - (g.n) n| below this is an alpha-reference singularity event (spec 6.4)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class AttractorParams:
+    """Parameters of the dynamics (spec 9.4 defaults, retuned where noted). SI units, rad.
+
+    Attributes:
+        dt: Euler step [s].
+        max_duration: simulated time limit T_max [s].
+        lam_tar: heading attraction to the target [1/s].
+        beta1: obstacle repeller strength at contact [1/s] (beta1 dt <= 0.2).
+        beta2: decay length of the repeller strength with clearance [m].
+        sig0: angular range added to the obstacle's angular radius [rad].
+        r_ee: radius of the tool (and hand) body [m].
+        margin: clearance the heading keeps between the tool point and obstacles [m].
+        hand_margin: clearance the heading keeps between the hand segment (wrist centre to
+            tool point, radius r_ee) and obstacles [m] (added: the hand trails the tool).
+        d_infl: obstacles with a larger clearance are ignored by the heading [m].
+        v_max: largest path speed [m/s].
+        tau_v: time constant of the approach, v_des = min(v_max, d_tar / tau_v) [s].
+        tau_obs: time constant of the approach to an obstacle ahead (added): v_des is also
+            at most ``c_i / (tau_obs cos psi_i)`` for every gated obstacle with clearance c_i
+            at angle psi_i < 90 deg from the heading, so the heading has time to turn away
+            from a head-on obstacle (its repeller vanishes at psi = 0) [s].
+        c_v: speed relaxation rate [1/s].
+        lam_alpha: edge repeller strength of the forbidden sectors [rad/s].
+        dsig_e: decay length of the edge repellers [rad].
+        lam_pref: attraction of alpha to alpha_pref [1/s].
+        alpha_pref: preferred alpha [rad] (0: elbow down).
+        pref_from_target: 1 (added, optional): each run prefers the alpha inside the
+            target's feasible arcs (joint limits with the margins) nearest to ``alpha_pref``;
+            0 (default): ``alpha_pref`` itself (measured: no change on the default family,
+            where alpha_pref = 0 is almost always feasible at the target).
+        alphadot_max: alpha rate limit [rad/s].
+        noise_q: heading noise intensity Q [rad^2/s].
+        eps_tar: the target counts as reached below this distance [m].
+        wrist_bend: bound th8max on |th8| [rad] (paper eq. 6).
+        arm_margin: clearance the upper arm, elbow and forearm keep from obstacles in the
+            alpha sectors [m] (added here; the grid step of the sectors is covered by it).
+        limit_margin: joint limits are inset by this for the alpha sectors [rad] (added: the
+            sectors move while alpha follows; the true limits are enforced on every step).
+        singular_margin: the alpha sectors keep |th4| and |th8| above this [rad] (added:
+            near th4 = 0 or th8 = 0 the roll joints spin, spec 6.4).
+        max_joint_speed: a step whose joints move faster is refined or rejected [rad/s].
+        sector_grid: alphas sampled for the obstacle sectors (then bisected).
+        stuck_window: a run whose tool moved less than ``stuck_distance`` during this
+            long is stopped as stuck [s].
+        stuck_distance: see ``stuck_window`` [m].
+    """
+
+    dt: float = 0.005
+    max_duration: float = 12.0
+    lam_tar: float = 5.0
+    beta1: float = 30.0
+    beta2: float = 0.05
+    sig0: float = 0.10
+    r_ee: float = 0.03
+    margin: float = 0.03
+    hand_margin: float = 0.0
+    d_infl: float = 0.25
+    v_max: float = 0.30
+    tau_v: float = 1.0
+    tau_obs: float = 0.4
+    c_v: float = 20.0
+    lam_alpha: float = 3.0
+    dsig_e: float = 0.15
+    lam_pref: float = 0.5
+    alpha_pref: float = 0.0
+    pref_from_target: float = 0.0
+    alphadot_max: float = 1.0
+    noise_q: float = 1e-4
+    eps_tar: float = 0.01
+    wrist_bend: float = DEFAULT_WRIST_BEND
+    arm_margin: float = 0.02
+    limit_margin: float = math.radians(3.0)
+    singular_margin: float = math.radians(10.0)
+    max_joint_speed: float = 8.0
+    sector_grid: int = 36
+    stuck_window: float = 1.5
+    stuck_distance: float = 0.002
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            val = getattr(self, f.name)
+            if isinstance(val, bool) or not isinstance(val, int | float) or not math.isfinite(val):
+                raise InputError(f"{f.name} must be a finite number, got {val!r}", field=f.name)
+        positive = (
+            *("dt", "max_duration", "lam_tar", "beta2", "r_ee", "v_max", "tau_v", "tau_obs"),
+            *("c_v", "dsig_e", "alphadot_max", "eps_tar", "wrist_bend", "max_joint_speed"),
+            "stuck_window",
+        )
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise InputError(f"{name} must be > 0", field=name, value=getattr(self, name))
+        nonneg = (
+            *("beta1", "sig0", "margin", "hand_margin", "d_infl", "lam_alpha", "lam_pref"),
+            *("noise_q", "arm_margin", "limit_margin", "singular_margin", "stuck_distance"),
+        )
+        for name in nonneg:
+            if getattr(self, name) < 0:
+                raise InputError(f"{name} must be >= 0", field=name, value=getattr(self, name))
+        if self.sector_grid < 8 or int(self.sector_grid) != self.sector_grid:
+            raise InputError("sector_grid must be an integer >= 8", field="sector_grid")
+        if self.max_duration / self.dt > 1e6:
+            raise InputError("max_duration / dt must be <= 1e6 steps", field="max_duration")
+
+    def to_dict(self) -> dict[str, float | str]:
+        """All parameters by name."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, object]) -> AttractorParams:
+        """Parameters from a mapping (missing keys keep their defaults).
+
+        Raises:
+            InputError: an unknown key or an invalid value.
+        """
+        names = {f.name: f for f in fields(cls)}
+        kw: dict[str, float | int] = {}
+        for key, val in d.items():
+            if key not in names:
+                raise InputError(
+                    f"unknown attractor parameter '{key}'; valid: {sorted(names)}", field=key
+                )
+            if isinstance(val, bool) or not isinstance(val, int | float):
+                raise InputError(f"{key} must be a number, got {val!r}", field=key, value=val)
+            kw[key] = int(val) if key == "sector_grid" else float(val)
+        return cls(**kw)  # type: ignore[arg-type]
+
+
+class TrajectoryStatus(str, Enum):
+    """How a run ended."""
+
+    REACHED = "reached"
+    TIMEOUT = "timeout"
+    COLLISION = "collision"
+    STUCK = "stuck"
+    INFEASIBLE = "infeasible"
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """One simulated reach.
+
+    Attributes:
+        status: how it ended (reached also when it touched something on the way: see
+            ``metrics``; collision = not reached and some body penetrated an obstacle).
+        reason: a sentence saying why.
+        t: ``(T,)`` [s], t[0] = 0.
+        joints: ``(T, n)`` [rad].
+        velocities: ``(T, n)`` [rad/s] (backward differences, 0 at t = 0).
+        accelerations: ``(T, n)`` [rad/s^2].
+        efforts: ``(T, n)`` [N m] inverse dynamics, gravity -z.
+        ee_position: ``(T, 3)`` [m] tool point in the base frame.
+        alpha: ``(T,)`` [rad].
+        branch: signs (shoulder, elbow, wrist) at the end.
+        metrics: spec 10.2 metrics of the run (wall-clock fields end in ``_wall_s``).
+    """
+
+    status: TrajectoryStatus
+    reason: str
+    t: Array
+    joints: Array
+    velocities: Array
+    accelerations: Array
+    efforts: Array
+    ee_position: Array
+    alpha: Array
+    branch: tuple[int, int, int]
+    metrics: dict[str, float | int | bool | str] = field(default_factory=dict)
+
+
+# -- obstacles packed per run -------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Packed:
+    """Obstacles of B runs, padded: capsules (spheres are capsules with a = b) and boxes."""
+
+    ca: Array  # (B, K, 3)
+    cb: Array  # (B, K, 3)
+    cr: Array  # (B, K)
+    cm: Bools  # (B, K) valid
+    bc: Array  # (B, J, 3) box centres
+    bh: Array  # (B, J, 3) half sizes
+    brot: Array  # (B, J, 3, 3)
+    bm: Bools  # (B, J)
+
+    def take(self, idx: NDArray[np.intp]) -> _Packed:
+        return _Packed(*(getattr(self, f.name)[idx] for f in fields(self)))
+
+
+def _pack(obstacles: Sequence[Sequence[Obstacle]]) -> _Packed:
+    B = len(obstacles)
+    K = max([1] + [sum(not isinstance(o, Box) for o in obs) for obs in obstacles])
+    J = max([1] + [sum(isinstance(o, Box) for o in obs) for obs in obstacles])
+    far = np.array([1e3, 1e3, 1e3])
+    ca = np.broadcast_to(far, (B, K, 3)).copy()
+    cb = ca.copy()
+    cr = np.zeros((B, K))
+    cm = np.zeros((B, K), bool)
+    bc = np.broadcast_to(far, (B, J, 3)).copy()
+    bh = np.full((B, J, 3), 1e-3)
+    brot = np.broadcast_to(np.eye(3), (B, J, 3, 3)).copy()
+    bm = np.zeros((B, J), bool)
+    for i, obs in enumerate(obstacles):
+        k = j = 0
+        for o in obs:
+            if isinstance(o, Sphere):
+                ca[i, k] = cb[i, k] = o.center
+                cr[i, k], cm[i, k] = o.radius, True
+                k += 1
+            elif isinstance(o, Capsule):
+                ca[i, k], cb[i, k] = o.a, o.b
+                cr[i, k], cm[i, k] = o.radius, True
+                k += 1
+            elif isinstance(o, Box):
+                bc[i, j], bh[i, j], brot[i, j] = o.center, o.size / 2.0, o.rotation
+                bm[i, j] = True
+                j += 1
+            else:
+                raise InputError(f"unknown obstacle type {type(o).__name__}", field="obstacles")
+    return _Packed(ca, cb, cr, cm, bc, bh, brot, bm)
+
+
+def _point_segment(p: Array, a: Array, b: Array) -> Array:
+    """Distance from points to segments, broadcast over leading axes (last axis 3)."""
+    ab = b - a
+    ap = p - a
+    L2 = np.einsum("...i,...i->...", ab, ab)
+    t = np.clip(np.einsum("...i,...i->...", ap, ab) / np.where(L2 > 0, L2, 1.0), 0.0, 1.0)
+    diff = ap - t[..., None] * ab
+    return np.sqrt(np.einsum("...i,...i->...", diff, diff))
+
+
+def _box_nearest(p: Array, c: Array, h: Array, R: Array) -> Array:
+    """Nearest points on boxes to points ``p (B, J, 3)``."""
+    local = np.einsum("bjk,bjkl->bjl", p - c, R)
+    cl = np.clip(local, -h, h)
+    return np.einsum("bjkl,bjl->bjk", R, cl) + c
+
+
+def _arm_clearance(
+    pk: _Packed, S: Array, E: Array, W: Array, radii: tuple[float, float, float]
+) -> Array:
+    """Clearance [m] of upper arm [S,E], elbow sphere E and forearm [E,W] to every obstacle
+    of each run: points ``(B, G, 3)`` -> ``(B, G)``."""
+    r_u, r_e, r_f = radii
+    out = np.full(E.shape[:2], np.inf)
+    point = np.all(pk.ca == pk.cb, axis=2)  # (B, K): spheres
+    rr = pk.cr[:, None]
+    o = pk.ca[:, None]  # (B, 1, K, 3)
+    Sx, Ex, Wx = S[:, :, None], E[:, :, None], W[:, :, None]
+    du = _point_segment(o, Sx, Ex) - r_u
+    de = np.sqrt(np.einsum("bgki,bgki->bgk", o - Ex, o - Ex)) - r_e
+    df = _point_segment(o, Ex, Wx) - r_f
+    d = np.minimum(np.minimum(du, de), df) - rr
+    seg = pk.cm & ~point
+    if seg.any():
+        rows = np.flatnonzero(seg.any(axis=1))
+        cols = np.flatnonzero(seg.any(axis=0))
+        a = pk.ca[rows][:, None][:, :, cols]
+        b = pk.cb[rows][:, None][:, :, cols]
+        r2 = pk.cr[rows][:, None][:, :, cols]
+        Sr, Er, Wr = Sx[rows], Ex[rows], Wx[rows]
+        du2, _, _ = capsule_distance(Sr, Er, r_u, a, b, r2)
+        de2, _, _ = capsule_distance(Er, Er, r_e, a, b, r2)
+        df2, _, _ = capsule_distance(Er, Wr, r_f, a, b, r2)
+        d2 = np.minimum(np.minimum(du2, de2), df2)
+        sub = d[rows][:, :, cols]
+        d[np.ix_(rows, np.arange(d.shape[1]), cols)] = np.where(
+            point[rows][:, None][:, :, cols], sub, d2
+        )
+    d = np.where(pk.cm[:, None], d, np.inf)
+    out = np.minimum(out, d.min(axis=2))
+    if pk.bm.any():
+        rows = np.flatnonzero(pk.bm.any(axis=1))
+        for j in range(pk.bm.shape[1]):
+            rj = rows[pk.bm[rows, j]]
+            if not rj.size:
+                continue
+            for ri in rj.tolist():
+                c, h, R = pk.bc[ri, j], pk.bh[ri, j], pk.brot[ri, j]
+                du_ = segment_box_distance(S[ri], E[ri], c, h, R, iterations=40) - r_u
+                de_ = point_box_distance(E[ri], c, h, R) - r_e
+                df_ = segment_box_distance(E[ri], W[ri], c, h, R, iterations=40) - r_f
+                out[ri] = np.minimum(out[ri], np.minimum(np.minimum(du_, de_), df_))
+    return out
+
+
+# -- the batch simulator -----------------------------------------------------------------
+
+
+def _wrap(a: Array) -> Array:
+    return np.mod(a + np.pi, TWO_PI) - np.pi
+
+
+def _rotation_towards(R0: Array, R1: Array, s: Array) -> Array:
+    """Rotations ``R0 exp(s log(R0^T R1))`` for s in [0, 1] ``(B,)``."""
+    M = np.einsum("bji,bjk->bik", R0, R1)
+    cos = np.clip((np.trace(M, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    ang = np.arccos(cos)
+    w = np.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], 1)
+    nw = np.linalg.norm(w, axis=1)
+    axis = np.where(nw[:, None] > 1e-12, w / np.where(nw > 1e-12, nw, 1.0)[:, None], 0.0)
+    th = s * ang
+    K = np.zeros((len(s), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -axis[:, 2], axis[:, 1], -axis[:, 0]
+    K = K - np.swapaxes(K, 1, 2)
+    Rs = np.eye(3) + np.sin(th)[:, None, None] * K + (1 - np.cos(th))[:, None, None] * (K @ K)
+    return R0 @ Rs
+
+
+class _Timer:
+    def __init__(self) -> None:
+        self.t: dict[str, float] = {}
+
+    def add(self, key: str, t0: float) -> float:
+        t1 = time.perf_counter()
+        self.t[key] = self.t.get(key, 0.0) + t1 - t0
+        return t1
+
+
+FLAGS = (
+    "reach_guard",
+    "no_feasible_alpha",
+    "held",
+    "projected",
+    "branch_switch",
+    "reference_singular",
+    "self_motion_only",
+)
+
+
+def _branch_chain(
+    chain: Chain, g: ArmGeometry, sign: tuple[int, int, int], p: AttractorParams
+) -> Chain:
+    """The chain with the limits the alpha sectors use on one branch."""
+    lim = chain.limits.copy()
+    o = g.arm_offset
+    lim[o:, 0] += p.limit_margin
+    lim[o:, 1] -= p.limit_margin
+    for k, s in ((o + 1, sign[0]), (o + 5, sign[2])):
+        if s > 0:
+            lim[k, 0] = max(lim[k, 0], p.singular_margin)
+        else:
+            lim[k, 1] = min(lim[k, 1], -p.singular_margin)
+    lim[:, 1] = np.maximum(lim[:, 1], lim[:, 0] + 1e-6)
+    return chain.with_limits(lim)
+
+
+class _Sim:
+    """All runs of a batch; arrays indexed by run, updated for the active ones."""
+
+    def __init__(
+        self,
+        chain: Chain,
+        starts: Array,
+        targets: Targets,
+        obstacles: Sequence[Sequence[Obstacle]],
+        params: AttractorParams,
+        rngs: Sequence[np.random.Generator],
+    ) -> None:
+        g = arm_geometry(chain)
+        if g is None:
+            raise InputError(
+                f"robot '{chain.name}' is not of the mrobot S-R-S type: the attractor dynamics "
+                "need the closed-form IK",
+                field="robot",
+            )
+        self.chain, self.g, self.p = chain, g, params
+        N = starts.shape[0]
+        self.N = N
+        p = params
+        self.steps = round(p.max_duration / p.dt)
+        o = g.arm_offset
+        links = chain.links
+        self.radii = (links[o + 2].radius, links[o + 3].radius, links[o + 4].radius)
+        self.pk = _pack(obstacles)
+        body = _body_capsules(chain, g, starts)
+        self.pk_arm = _pack([tuple(obs) + tuple(body[i]) for i, obs in enumerate(obstacles)])
+        # start state
+        self.beta = starts[:, 0].copy() if g.body else np.zeros(N)
+        self.gamma = starts[:, 1].copy() if g.body else np.zeros(N)
+        self.R_sh, self.p_sh = shoulder_frame(g, self.beta, self.gamma)
+        R0, x0, pts = arm_fk(g, self.beta, self.gamma, starts[:, o:])
+        self.R0, self.x0 = R0, x0
+        self.target = targets.position.copy()
+        R1 = targets.rotation.copy()
+        five = targets.five_d
+        if np.any(five):
+            # 5-D target: the start orientation turned minimally onto the target hand axis
+            h0, h1 = R0[:, :, 1], targets.hand
+            Rmin = _rotation_between(h0, h1)
+            R1 = np.where(five[:, None, None], Rmin @ R0, R1)
+        self.R1 = R1
+        self.d0 = np.linalg.norm(self.target - x0, axis=1)
+        # signs of the start branch
+        qa = starts[:, o:]
+        s_sh = np.where(qa[:, 1] >= 0, 1, -1)
+        s_el = np.where(qa[:, 3] >= 0, 1, -1)
+        s_wr = np.where(qa[:, 5] >= 0, 1, -1)
+        self.branch = np.stack([s_sh, s_el, s_wr], 1).astype(np.int64)
+        self.x = x0.copy()
+        self.u = self.target - x0
+        nu = np.linalg.norm(self.u, axis=1)
+        self.u = np.where(
+            nu[:, None] > 1e-12, self.u / np.where(nu > 0, nu, 1)[:, None], [1.0, 0, 0]
+        )
+        self.v = np.zeros(N)
+        self.q = starts.copy()
+        self.E = pts[:, 1]
+        from core.arm import alpha_of
+
+        a0, _ = alpha_of(g, self.beta, self.gamma, qa)
+        self.alpha = np.where(np.isnan(a0), 0.0, a0)
+        # per-run noise, drawn up front from each run's own generator
+        T = self.steps
+        sq = math.sqrt(p.noise_q * p.dt)
+        self.noise = (
+            np.stack([r.standard_normal((T, 3)) * sq for r in rngs]) if N else np.zeros((0, T, 3))
+        )
+        # records
+        self.Q = np.full((N, T + 1, chain.dof), np.nan)
+        self.X = np.full((N, T + 1, 3), np.nan)
+        self.A = np.full((N, T + 1), np.nan)
+        self.V = np.zeros((N, T + 1))
+        self.dalpha = np.zeros((N, T + 1))
+        self.flags = {k: np.zeros((N, T + 1), bool) for k in FLAGS}
+        self.Q[:, 0], self.X[:, 0], self.A[:, 0] = self.q, self.x, self.alpha
+        self.length = np.ones(N, np.int64)
+        self.status = np.full(N, "", dtype=object)
+        self.reason = np.full(N, "", dtype=object)
+        self.timer = _Timer()
+        self.chains: dict[tuple[int, int, int], Chain] = {}
+        self.tool_last = np.zeros(N)  # time the tool last moved by stuck_distance
+        self.anchor = x0.copy()
+        self.alpha_pref = (
+            self._target_preference(targets) if p.pref_from_target else (np.full(N, p.alpha_pref))
+        )
+
+    def _target_preference(self, targets: Targets) -> Array:
+        """Per run: the alpha in the target's feasible arcs nearest to ``alpha_pref``, at
+        least a quarter of the arc width (at most 0.3 rad) inside it."""
+        p, N = self.p, self.N
+        out = np.full(N, p.alpha_pref)
+        if not N:
+            return out
+        tg = Targets(self.target, self.R1, np.zeros(N, bool), self.R1[:, :, 1].copy(), np.zeros(N))
+        for key in {tuple(int(s) for s in r) for r in self.branch}:
+            rows = np.flatnonzero(np.all(self.branch == key, axis=1))
+            st = solve_branch(
+                self.chain_for(key),  # type: ignore[arg-type]
+                tg.rows(rows),
+                trunk=self.beta[rows],
+                shoulder=self.gamma[rows],
+                alpha=np.full(rows.size, p.alpha_pref),
+                branch=np.asarray(key),
+                wrist_bend=max(p.wrist_bend - p.limit_margin, 1e-3),
+            )
+            lo, hi, cnt = st.feasible.lo, st.feasible.hi, st.feasible.count
+            inset = np.minimum(0.3, (hi - lo) / 4.0)
+            near = _nearest_inside(
+                lo - 0.0 + inset, hi - inset, cnt, np.full(rows.size, p.alpha_pref)
+            )
+            out[rows] = np.where((cnt > 0) & st.reach, near, p.alpha_pref)
+        return out
+
+    def chain_for(self, sign: tuple[int, int, int]) -> Chain:
+        if sign not in self.chains:
+            self.chains[sign] = _branch_chain(self.chain, self.g, sign, self.p)
+        return self.chains[sign]
+
+    def check_start(self) -> NDArray[np.intp]:
+        """Runs whose start is valid; the others end as infeasible."""
+        g, p = self.g, self.p
+        o = g.arm_offset
+        ok_lim = self.chain.within_limits(self.q, tol=1e-9)
+        ok_wb = np.abs(self.q[:, o + 5]) <= p.wrist_bend + 1e-9
+        for i in np.flatnonzero(~ok_lim | ~ok_wb).tolist():
+            self.status[i] = TrajectoryStatus.INFEASIBLE.value
+            self.reason[i] = (
+                "the start configuration is outside the joint limits"
+                if not ok_lim[i]
+                else "the start configuration exceeds the wrist bend bound"
+            )
+        # target reachability on the body angles of the trial
+        c = circle(g, self.R_sh, self.p_sh, self.target, self.R1[:, :, 1])
+        for i in np.flatnonzero(~c.reach).tolist():
+            if self.status[i]:
+                continue
+            self.status[i] = TrajectoryStatus.INFEASIBLE.value
+            self.reason[i] = (
+                f"the target is out of reach with the trunk and shoulder of the start "
+                f"(wrist centre {c.d[i]:.3f} m from the shoulder)"
+            )
+        return np.flatnonzero(self.status == "")
+
+    # -- one step ------------------------------------------------------------------------
+
+    def heading(self, idx: NDArray[np.intp], k: int) -> tuple[Array, Array]:
+        """Heading and speed update (9.1, 9.2); returns the proposed x_new and d_tar."""
+        p = self.p
+        x, u, v = self.x[idx], self.u[idx], self.v[idx]
+        to_t = self.target[idx] - x
+        d_tar = np.linalg.norm(to_t, axis=1)
+        a = to_t / np.maximum(d_tar, 1e-12)[:, None]
+        Pa = a - np.einsum("bi,bi->b", a, u)[:, None] * u
+        du = p.lam_tar * Pa
+        v_des = np.minimum(p.v_max, d_tar / p.tau_v)
+        pk = self.pk.take(idx)
+        # hand segment [W, T]
+        Rt = _rotation_towards(self.R0[idx], self.R1[idx], self._progress(idx, d_tar))
+        W = x - self.g.lh * Rt[:, :, 1]
+        # repellers: the tool point (R + r_ee + margin) and the hand segment (R + r_ee +
+        # hand_margin); each obstacle acts through the nearer of the two
+        rep = []
+        for ph, po, R_o, mask, extra in self._repeller_points(pk, W, x):
+            rep.append((ph, po, R_o, mask, extra))
+        for ph, po, R_o, mask, extra in rep:
+            diff = po - ph
+            d = np.linalg.norm(diff, axis=2)
+            b = diff / np.maximum(d, 1e-12)[..., None]
+            R_eff = R_o + p.r_ee + extra
+            clear = d - R_eff
+            lam = p.beta1 * np.exp(-np.maximum(clear, 0.0) / p.beta2)
+            sig = np.arcsin(np.clip(R_eff / np.maximum(d, 1e-12), 0.0, 1.0)) + p.sig0
+            cos = np.clip(np.einsum("bki,bi->bk", b, u), -1.0, 1.0)
+            psi = np.arccos(cos)
+            Pb = b - cos[..., None] * u[:, None]
+            nPb = np.linalg.norm(Pb, axis=2)
+            gate = mask & (clear <= p.d_infl) & (clear <= d_tar[:, None])
+            w = np.where(gate, lam * psi * np.exp(-(psi**2) / (2 * sig**2)), 0.0)
+            du -= np.einsum("bk,bki->bi", w / np.maximum(nPb, 1e-9), Pb)
+            ahead = gate & (cos > 1e-3)
+            v_obs = np.maximum(clear, 0.0) / (p.tau_obs * np.maximum(cos, 1e-3))
+            v_des = np.minimum(v_des, np.where(ahead, v_obs, np.inf).min(axis=1))
+        noise = self.noise[idx, k]
+        noise = noise - np.einsum("bi,bi->b", noise, u)[:, None] * u
+        un = u + p.dt * du + noise
+        un /= np.linalg.norm(un, axis=1)[:, None]
+        vn = v + p.dt * (-p.c_v * (v - v_des))
+        self.u[idx], self.v[idx] = un, vn
+        return x + p.dt * vn[:, None] * un, d_tar
+
+    def _repeller_points(
+        self, pk: _Packed, W: Array, x: Array
+    ) -> list[tuple[Array, Array, Array, Bools, float]]:
+        """(point on the robot, point on the obstacle, obstacle radius, mask, margin) sets."""
+        p = self.p
+        out: list[tuple[Array, Array, Array, Bools, float]] = []
+        xs = np.broadcast_to(x[:, None], pk.ca.shape)
+        _, po = _closest(xs, xs, pk.ca, pk.cb)
+        out.append((xs, po, pk.cr, pk.cm, p.margin))
+        ph, po = _closest(W[:, None], x[:, None], pk.ca, pk.cb)
+        out.append((ph, po, pk.cr, pk.cm, p.hand_margin))
+        if pk.bm.any():
+            xb = np.broadcast_to(x[:, None], pk.bc.shape)
+            po = _box_nearest(xb, pk.bc, pk.bh, pk.brot)
+            zero = np.zeros(pk.bm.shape)
+            out.append((xb, po, zero, pk.bm, p.margin))
+            ph, _ = _closest(W[:, None], x[:, None], po, po)
+            out.append((ph, _box_nearest(ph, pk.bc, pk.bh, pk.brot), zero, pk.bm, p.hand_margin))
+        return out
+
+    def _progress(self, idx: NDArray[np.intp], d_tar: Array) -> Array:
+        d0 = self.d0[idx]
+        return np.clip(1.0 - d_tar / np.maximum(d0, 1e-12), 0.0, 1.0)
+
+    def step(self, idx: NDArray[np.intp], k: int) -> None:
+        """Advance the runs ``idx`` from record k to k + 1."""
+        p, g, tm = self.p, self.g, self.timer
+        o = g.arm_offset
+        t0 = time.perf_counter()
+        x_new, _ = self.heading(idx, k)
+        d_new = np.linalg.norm(self.target[idx] - x_new, axis=1)
+        Rn = _rotation_towards(self.R0[idx], self.R1[idx], self._progress(idx, d_new))
+        R_sh, p_sh = self.R_sh[idx], self.p_sh[idx]
+        c = circle(g, R_sh, p_sh, x_new, Rn[:, :, 1])
+        guard = ~c.reach
+        if np.any(guard):
+            x_new = np.where(guard[:, None], self.x[idx], x_new)
+            Rn = np.where(guard[:, None, None], self._rot_at(idx), Rn)
+            c = circle(g, R_sh, p_sh, x_new, Rn[:, :, 1])
+        # alpha carried over from the previous elbow
+        E_sh = np.einsum("bji,bj->bi", R_sh, self.E[idx] - p_sh)
+        rel = E_sh - c.a_c[:, None] * c.n
+        a_c = np.arctan2(np.einsum("bi,bi->b", rel, c.v), np.einsum("bi,bi->b", rel, c.u))
+        alpha0 = np.where(c.r > 1e-6, a_c, self.alpha[idx])
+        t0 = tm.add("dynamics", t0)
+        # feasible arcs of the branch (joint limits, wrist bend, singular margins)
+        tg = Targets(x_new, Rn, np.zeros(idx.size, bool), Rn[:, :, 1].copy(), np.zeros(idx.size))
+        B = idx.size
+        brs = self.branch[idx]
+        lo = np.full((B, 1), np.nan)
+        hi = np.full((B, 1), np.nan)
+        cnt = np.zeros(B, np.int64)
+        keys = [tuple(int(s) for s in r) for r in np.unique(brs, axis=0)]
+        parts = []
+        for key in keys:
+            rows = np.flatnonzero(np.all(brs == key, axis=1))
+            st = solve_branch(
+                self.chain_for(key),  # type: ignore[arg-type]
+                tg.rows(rows),
+                trunk=self.beta[idx[rows]],
+                shoulder=self.gamma[idx[rows]],
+                alpha=alpha0[rows],
+                branch=np.asarray(key),
+                prev=self.q[idx[rows]],
+                wrist_bend=max(p.wrist_bend - p.limit_margin, 1e-3),
+            )
+            parts.append((rows, st.feasible))
+        Rm = max(a.lo.shape[1] for _, a in parts)
+        lo = np.full((B, Rm), np.nan)
+        hi = np.full((B, Rm), np.nan)
+        for rows, a in parts:
+            lo[rows, : a.lo.shape[1]], hi[rows, : a.lo.shape[1]] = a.lo, a.hi
+            cnt[rows] = a.count
+        t0 = tm.add("ik", t0)
+        # obstacle sectors and their intersection with the joint-limit arcs
+        lo, hi, cnt = self.sectors(idx, c, R_sh, p_sh, lo, hi, cnt)
+        t0 = tm.add("sectors", t0)
+        # alpha dynamics (9.3, recommended form)
+        none = cnt == 0
+        dal = -p.lam_pref * np.sin(alpha0 - self.alpha_pref[idx])
+        dal += p.lam_alpha * _edge_force(lo, hi, cnt, alpha0, p.dsig_e)
+        dal = np.clip(dal, -p.alphadot_max, p.alphadot_max)
+        dal = np.where(none, 0.0, dal)
+        alpha1 = _wrap(alpha0 + p.dt * dal)
+        # final IK and acceptance
+        q_prev = self.q[idx]
+        lim_bound = p.max_joint_speed * p.dt
+        q1 = self._ik(c, R_sh, Rn, alpha1, brs, q_prev)
+        ok = self._valid(q1, q_prev, lim_bound)
+        projected = np.zeros(B, bool)
+        switched = np.zeros(B, bool)
+        bad = np.flatnonzero(~ok & ~none)
+        if bad.size:
+            near = _nearest_inside(lo[bad], hi[bad], cnt[bad], alpha1[bad])
+            qn = self._ik(_sub(c, bad), R_sh[bad], Rn[bad], near, brs[bad], q_prev[bad])
+            okn = self._valid(qn, q_prev[bad], lim_bound)
+            sel = bad[okn]
+            q1[sel], alpha1[sel], ok[sel], projected[sel] = qn[okn], near[okn], True, True
+        bad = np.flatnonzero(~ok)
+        if bad.size:
+            for flip in ((-1, 1, 1), (1, 1, -1), (-1, 1, -1)):
+                if not bad.size:
+                    break
+                fb = brs[bad] * np.asarray(flip)
+                qf = self._ik(_sub(c, bad), R_sh[bad], Rn[bad], alpha1[bad], fb, q_prev[bad])
+                okf = self._valid(qf, q_prev[bad], lim_bound)
+                sel = bad[okf]
+                q1[sel], ok[sel], switched[sel] = qf[okf], True, True
+                self.branch[idx[sel]] = fb[okf]
+                bad = bad[~okf]
+        bad = np.flatnonzero(~ok)
+        self_only = np.zeros(B, bool)
+        if bad.size:
+            xo = self.x[idx[bad]]
+            Ro = self._rot_at(idx[bad])
+            co = circle(g, R_sh[bad], p_sh[bad], xo, Ro[:, :, 1])
+            for frac in (1.0, 0.5, 0.25):
+                if not bad.size:
+                    break
+                a_try = _wrap(alpha0[bad] + frac * p.dt * dal[bad])
+                qs = self._ik(co, R_sh[bad], Ro, a_try, brs[bad], q_prev[bad])
+                oks = self._valid(qs, q_prev[bad], lim_bound)
+                sel = bad[oks]
+                q1[sel], alpha1[sel], ok[sel], self_only[sel] = qs[oks], a_try[oks], True, True
+                x_new[sel] = xo[oks]
+                keep = ~oks
+                bad, xo, Ro = bad[keep], xo[keep], Ro[keep]
+                co = _sub(co, np.flatnonzero(keep))
+        held = ~ok
+        q1[held] = q_prev[held]
+        alpha1 = np.where(held, self.alpha[idx], alpha1)
+        x_new = np.where(held[:, None], self.x[idx], x_new)
+        dal_rec = np.where(held, 0.0, _wrap(alpha1 - alpha0))
+        t0 = tm.add("dynamics", t0)
+        # commit
+        _, _, pts = arm_fk(g, self.beta[idx], self.gamma[idx], q1[:, o:])
+        self.E[idx] = pts[:, 1]
+        self.q[idx], self.alpha[idx], self.x[idx] = q1, alpha1, x_new
+        self.Q[idx, k + 1], self.X[idx, k + 1], self.A[idx, k + 1] = q1, x_new, alpha1
+        self.V[idx, k + 1] = self.v[idx]
+        self.dalpha[idx, k + 1] = dal_rec
+        f = self.flags
+        f["reach_guard"][idx, k + 1] = guard
+        f["no_feasible_alpha"][idx, k + 1] = none
+        f["held"][idx, k + 1] = held
+        f["self_motion_only"][idx, k + 1] = self_only
+        f["projected"][idx, k + 1] = projected
+        f["branch_switch"][idx, k + 1] = switched
+        f["reference_singular"][idx, k + 1] = c.reference_margin < REFERENCE_SIN
+        self.length[idx] = k + 2
+        tm.add("dynamics", t0)
+
+    def _rot_at(self, idx: NDArray[np.intp]) -> Array:
+        d = np.linalg.norm(self.target[idx] - self.x[idx], axis=1)
+        return _rotation_towards(self.R0[idx], self.R1[idx], self._progress(idx, d))
+
+    def _ik(
+        self, c: Circle, R_sh: Array, Rn: Array, alpha: Array, brs: NDArray[np.int64], prev: Array
+    ) -> Array:
+        g = self.g
+        o = g.arm_offset
+        B = alpha.shape[0]
+        out = np.empty((B, self.chain.dof))
+        if g.body:
+            out[:, :2] = prev[:, :2]
+        for key in {tuple(int(s) for s in r) for r in brs}:
+            rows = np.flatnonzero(np.all(brs == key, axis=1))
+            cc = _sub(c, rows)
+            sol = solve_arm(
+                g,
+                cc,
+                alpha[rows],
+                R_sh[rows],
+                Rn[rows],
+                np.zeros(rows.size, bool),
+                np.zeros(rows.size),
+                shoulder=key[0],
+                elbow=key[1],
+                wrist=key[2],
+                prev=prev[rows, o:],
+            )
+            out[rows, o:] = sol.q
+        return out
+
+    def _valid(self, q: Array, prev: Array, bound: float) -> Bools:
+        o = self.g.arm_offset
+        ok = self.chain.within_limits(q, tol=1e-9)
+        ok &= np.abs(q[:, o + 5]) <= self.p.wrist_bend + 1e-9
+        ok &= np.max(np.abs(_wrap(q - prev)), axis=1) <= bound
+        return ok
+
+    def sectors(
+        self,
+        idx: NDArray[np.intp],
+        c: Circle,
+        R_sh: Array,
+        p_sh: Array,
+        lo: Array,
+        hi: Array,
+        cnt: NDArray[np.int64],
+    ) -> tuple[Array, Array, NDArray[np.int64]]:
+        """Intersect the joint-limit arcs with the obstacle-free arcs of each run."""
+        pk = self.pk_arm.take(idx)
+        if not (pk.cm.any() or pk.bm.any()):
+            return lo, hi, cnt
+        p = self.p
+        # every arm body point lies within rho of the circle centre: skip far obstacles
+        C = np.einsum("bij,bj->bi", R_sh, c.a_c[:, None] * c.n) + p_sh
+        rho = np.maximum(np.maximum(np.abs(c.a_c), c.r), np.abs(c.d - c.a_c)) + max(self.radii)
+        Cx = np.broadcast_to(C[:, None], pk.ca.shape)
+        dC, _, _ = capsule_distance(Cx, Cx, 0.0, pk.ca, pk.cb, pk.cr)
+        near = pk.cm & (dC - rho[:, None] < p.arm_margin + 1e-6)
+        rel = np.flatnonzero(near.any(axis=1) | pk.bm.any(axis=1))
+        if not rel.size:
+            return lo, hi, cnt
+        if rel.size < idx.size:
+            pk_r = _Packed(
+                pk.ca[rel],
+                pk.cb[rel],
+                pk.cr[rel],
+                near[rel],
+                *(getattr(pk, n)[rel] for n in ("bc", "bh", "brot", "bm")),
+            )
+            l2, h2, c2 = self._sectors_rows(
+                pk_r, _sub(c, rel), R_sh[rel], p_sh[rel], lo[rel], hi[rel], cnt[rel]
+            )
+            R = max(lo.shape[1], l2.shape[1])
+            lo_o = np.full((idx.size, R), np.nan)
+            hi_o = np.full((idx.size, R), np.nan)
+            lo_o[:, : lo.shape[1]], hi_o[:, : lo.shape[1]] = lo, hi
+            lo_o[rel], hi_o[rel] = np.nan, np.nan
+            lo_o[rel, : l2.shape[1]], hi_o[rel, : l2.shape[1]] = l2, h2
+            cnt = cnt.copy()
+            cnt[rel] = c2
+            return lo_o, hi_o, cnt
+        return self._sectors_rows(pk, c, R_sh, p_sh, lo, hi, cnt)
+
+    def _sectors_rows(
+        self,
+        pk: _Packed,
+        c: Circle,
+        R_sh: Array,
+        p_sh: Array,
+        lo: Array,
+        hi: Array,
+        cnt: NDArray[np.int64],
+    ) -> tuple[Array, Array, NDArray[np.int64]]:
+        p = self.p
+        idx = np.arange(lo.shape[0])
+        G = int(p.sector_grid)
+        grid = np.linspace(-np.pi, np.pi, G, endpoint=False)
+        B = idx.size
+        al = np.broadcast_to(grid, (B, G))
+        cl = self._clear(pk, c, R_sh, p_sh, al)
+        nxt = np.roll(cl, -1, axis=1)
+        change = (cl < 0) != (nxt < 0)
+        r_, j_ = np.nonzero(change)
+        roots = np.full((B, 1), np.nan)
+        if r_.size:
+            a0 = grid[j_]
+            a1 = a0 + TWO_PI / G
+            s0 = cl[r_, j_] < 0
+            sub = pk.take(r_)
+            cc = _sub(c, r_)
+            for _ in range(9):
+                m = (a0 + a1) / 2.0
+                cm_ = self._clear(sub, cc, R_sh[r_], p_sh[r_], m[:, None])[:, 0]
+                same = (cm_ < 0) == s0
+                a0 = np.where(same, m, a0)
+                a1 = np.where(same, a1, m)
+            found = (a0 + a1) / 2.0
+            counts = np.bincount(r_, minlength=B)
+            roots = np.full((B, max(int(counts.max()), 1)), np.nan)
+            starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+            roots[r_, np.arange(r_.size) - starts[r_]] = found
+        any_block = (cl < 0).any(axis=1)
+        if not np.any(any_block):
+            return lo, hi, cnt
+        sel = np.flatnonzero(any_block)
+        cands = np.concatenate([lo[sel], hi[sel], roots[sel]], axis=1)
+        S, W, M = partition(cands)
+        state = member(lo[sel], hi[sel], M) & (W > 0)
+        free = self._clear(pk.take(sel), _sub(c, sel), R_sh[sel], p_sh[sel], M) >= 0
+        l2, h2, c2 = runs(S, W, state & free)
+        R = max(lo.shape[1], l2.shape[1])
+        lo_o = np.full((B, R), np.nan)
+        hi_o = np.full((B, R), np.nan)
+        lo_o[:, : lo.shape[1]], hi_o[:, : lo.shape[1]] = lo, hi
+        lo_o[sel], hi_o[sel] = np.nan, np.nan
+        lo_o[sel, : l2.shape[1]], hi_o[sel, : l2.shape[1]] = l2, h2
+        cnt = cnt.copy()
+        cnt[sel] = c2
+        return lo_o, hi_o, cnt
+
+    def _clear(self, pk: _Packed, c: Circle, R_sh: Array, p_sh: Array, al: Array) -> Array:
+        ca, sa = np.cos(al)[..., None], np.sin(al)[..., None]
+        E_sh = c.a_c[:, None, None] * c.n[:, None, :] + c.r[:, None, None] * (
+            ca * c.u[:, None, :] + sa * c.v[:, None, :]
+        )
+        E = np.einsum("bij,bkj->bki", R_sh, E_sh) + p_sh[:, None, :]
+        W = (np.einsum("bij,bj->bi", R_sh, c.wrist) + p_sh)[:, None, :]
+        S = p_sh[:, None, :]
+        S = np.broadcast_to(S, E.shape)
+        W = np.broadcast_to(W, E.shape)
+        return _arm_clearance(pk, S, E, W, self.radii) - self.p.arm_margin
+
+
+def _body_capsules(chain: Chain, g: ArmGeometry, starts: Array) -> list[list[Obstacle]]:
+    """The body links before the arm (trunk) as capsule obstacles in S for each run: the
+    trunk and shoulder are held, so they stay put; links touching the shoulder centre (they
+    touch the upper arm by construction) are left out."""
+    o = g.arm_offset
+    caps = [c for c in link_capsules(chain) if c.index < o]
+    if not caps:
+        return [[] for _ in range(starts.shape[0])]
+    a, b, rad = link_segments(chain, starts, caps)
+    _, p_sh = shoulder_frame(g, starts[:, 0], starts[:, 1])
+    out: list[list[Obstacle]] = []
+    for i in range(starts.shape[0]):
+        row: list[Obstacle] = []
+        for j, c in enumerate(caps):
+            d, _, _ = capsule_distance(a[i, j], b[i, j], 0.0, p_sh[i], p_sh[i], 0.0)
+            if float(d) > 1e-9:
+                row.append(Capsule(a[i, j], b[i, j], float(rad[j]), id=f"body:{c.name}"))
+        out.append(row)
+    return out
+
+
+def _sub(c: Circle, rows: NDArray[np.intp]) -> Circle:
+    return Circle(*(getattr(c, f.name)[rows] for f in fields(Circle)))
+
+
+def _closest(p1: Array, q1: Array, p2: Array, q2: Array) -> tuple[Array, Array]:
+    from core.collision import closest_segment_points
+
+    return closest_segment_points(p1, q1, p2, q2)
+
+
+def _rotation_between(a: Array, b: Array) -> Array:
+    """Minimal rotations taking unit vectors ``a (B,3)`` onto ``b (B,3)``."""
+    v = np.cross(a, b)
+    c = np.einsum("bi,bi->b", a, b)
+    s = np.linalg.norm(v, axis=1)
+    K = np.zeros((a.shape[0], 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    K = K - np.swapaxes(K, 1, 2)
+    f = np.where(s > 1e-12, (1 - c) / np.where(s > 1e-12, s**2, 1.0), 0.5)
+    R = np.eye(3) + K + f[:, None, None] * (K @ K)
+    # antiparallel: rotate by pi about any axis orthogonal to a
+    anti = (s <= 1e-12) & (c < 0)
+    if np.any(anti):
+        h = np.where(np.abs(a[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+        ax = np.cross(a, h)
+        ax /= np.linalg.norm(ax, axis=1)[:, None]
+        Rpi = 2 * np.einsum("bi,bj->bij", ax, ax) - np.eye(3)
+        R = np.where(anti[:, None, None], Rpi, R)
+    return R
+
+
+def _edge_force(lo: Array, hi: Array, cnt: NDArray[np.int64], alpha: Array, dsig: float) -> Array:
+    """Sum over the merged forbidden sectors (gaps between the feasible arcs) of
+    ``sign(D_j) exp(-max(|D_j| - delta_j, 0) / dsig)``."""
+    R = lo.shape[1]
+    valid = np.arange(R)[None, :] < cnt[:, None]
+    full = (cnt == 1) & (hi[:, 0] - lo[:, 0] >= TWO_PI - 1e-9)
+    # gap j runs from hi[j] to lo[j+1] (cyclic)
+    nxt_idx = np.where(np.arange(R)[None, :] + 1 < cnt[:, None], np.arange(R)[None, :] + 1, 0)
+    lo_next = np.take_along_axis(lo, nxt_idx, 1)
+    lo_next = np.where(np.arange(R)[None, :] + 1 < cnt[:, None], lo_next, lo_next + TWO_PI)
+    g0 = hi
+    width = np.mod(lo_next - g0, TWO_PI)
+    width = np.where(np.abs(lo_next - g0 - TWO_PI) < 1e-12, TWO_PI, width)
+    kappa = g0 + width / 2.0
+    delta = width / 2.0
+    D = _wrap(alpha[:, None] - kappa)
+    Ej = np.abs(D) - delta
+    f = np.sign(D) * np.exp(-np.maximum(Ej, 0.0) / dsig)
+    f = np.where(valid & ~full[:, None], f, 0.0)
+    return np.nan_to_num(f).sum(axis=1)
+
+
+def _nearest_inside(lo: Array, hi: Array, cnt: NDArray[np.int64], alpha: Array) -> Array:
+    """The alpha inside the arcs nearest to ``alpha`` (1e-4 rad inside an edge)."""
+    B, R = lo.shape
+    valid = np.arange(R)[None, :] < cnt[:, None]
+    inset = np.minimum(1e-4, (hi - lo) / 2.0)
+    a_lo, a_hi = lo + inset, hi - inset
+    d_lo = np.abs(_wrap(alpha[:, None] - a_lo))
+    d_hi = np.abs(_wrap(alpha[:, None] - a_hi))
+    d = np.where(valid, np.minimum(d_lo, d_hi), np.inf)
+    k = np.argmin(d, axis=1)
+    r = np.arange(B)
+    pick = np.where(d_lo[r, k] <= d_hi[r, k], a_lo[r, k], a_hi[r, k])
+    inside = member(np.nan_to_num(lo), np.nan_to_num(hi), alpha[:, None])[:, 0] & (cnt > 0)
+    return np.where(inside, alpha, _wrap(np.nan_to_num(pick)))
+
+
+# -- metrics ------------------------------------------------------------------------------
+
+
+def _rising(m: Bools) -> int:
+    return int(np.count_nonzero(m[1:] & ~m[:-1]) + (1 if m.size and m[0] else 0))
+
+
+def trajectory_metrics(
+    chain: Chain,
+    joints: Array,
+    ee_position: Array,
+    target: Array,
+    obstacles: Sequence[Obstacle],
+    params: AttractorParams,
+    *,
+    speed: Array | None = None,
+    dalpha: Array | None = None,
+    flags: Mapping[str, Bools] | None = None,
+    efforts: Array | None = None,
+    branch_start: tuple[int, int, int] | None = None,
+) -> dict[str, float | int | bool | str]:
+    """Spec 10.2 metrics of one trajectory.
+
+    Args:
+        chain: the robot.
+        joints: ``(T, n)`` [rad] at ``t = k dt``.
+        ee_position: tool points ``(T, 3)`` [m].
+        target: the target tool point ``(3,)`` [m].
+        obstacles: the run's obstacles.
+        params: gives dt, eps_tar, r_ee, v_max, wrist_bend.
+        speed: path speed per step ``(T,)`` [m/s] (for the onset; from the path if None).
+        dalpha: alpha change per step ``(T,)`` [rad] (from alpha's self-motion; 0 if None).
+        flags: per-step event masks ``(T,)`` by name (see :data:`FLAGS`).
+        efforts: ``(T, n)`` [N m] (for the max torque).
+        branch_start: unused placeholder for the start branch (kept for callers).
+    """
+    p = params
+    dt = p.dt
+    T = joints.shape[0]
+    g = arm_geometry(chain)
+    m: dict[str, float | int | bool | str] = {}
+    d_tar = np.linalg.norm(ee_position - target, axis=1)
+    hit = np.flatnonzero(d_tar < p.eps_tar)
+    success = bool(hit.size)
+    m["success"] = success
+    m["time_to_target"] = float(hit[0] * dt) if success else float("nan")
+    m["final_distance"] = float(d_tar[-1])
+    steps = np.diff(ee_position, axis=0)
+    step_len = np.linalg.norm(steps, axis=1)
+    vel = speed if speed is not None else np.concatenate([[0.0], step_len / dt])
+    on = np.flatnonzero(vel > 0.5 * p.v_max)
+    m["onset"] = float(on[0] * dt) if on.size else float("nan")
+    m["path_length"] = float(step_len.sum())
+    chord = float(np.linalg.norm(target - ee_position[0]))
+    m["path_ratio"] = float(step_len.sum() / chord) if chord > 1e-9 else float("nan")
+    if T > 1:
+        chord_dir = (target - ee_position[0]) / max(chord, 1e-12)
+        rel = ee_position - ee_position[0]
+        off = rel - np.outer(rel @ chord_dir, chord_dir)
+        m["straightness"] = float(np.linalg.norm(off, axis=1).max())
+    else:
+        m["straightness"] = 0.0
+    if g is not None:
+        o = g.arm_offset
+        b = joints[:, 0] if g.body else np.zeros(T)
+        gm = joints[:, 1] if g.body else np.zeros(T)
+        _, _, pts = arm_fk(g, b, gm, joints[:, o:])
+        m["elbow_path_length"] = float(np.linalg.norm(np.diff(pts[:, 1], axis=0), axis=1).sum())
+        s4 = np.abs(np.sin(joints[:, o + 1]))
+        s8 = np.abs(np.sin(joints[:, o + 5]))
+        m["near_singular_steps"] = int(
+            np.count_nonzero((s4 < NEAR_SINGULAR_SIN) | (s8 < NEAR_SINGULAR_SIN))
+        )
+        wb = np.abs(joints[:, o + 5]) - p.wrist_bend
+    else:
+        m["elbow_path_length"] = float("nan")
+        m["near_singular_steps"] = 0
+        wb = np.zeros(T) - 1.0
+    m["alpha_travel"] = float(np.abs(dalpha).sum()) if dalpha is not None else 0.0
+    # clearance of the tool sphere and of the link capsules, signed
+    t0 = time.perf_counter()
+    tool_cl = np.full(T, np.inf)
+    arm_cl = np.full(T, np.inf)
+    if obstacles:
+        caps = link_capsules(chain)
+        D = _link_obstacle_distance(chain, joints, obstacles, caps)
+        arm_cl = D.min(axis=(1, 2))
+        for ob in obstacles:
+            tool_cl = np.minimum(tool_cl, _point_obstacle_distance(ee_position, ob) - p.r_ee)
+    self_cl = self_distances(chain, joints).distance.min(axis=(1, 2)) if T else np.zeros(0)
+    m["collision_wall_s"] = time.perf_counter() - t0
+    for name, cl in (("tool", tool_cl), ("arm", arm_cl), ("self", self_cl)):
+        inside = cl < 0
+        m[f"min_clearance_{name}"] = float(cl.min()) if T else float("inf")
+        m[f"collisions_{name}"] = _rising(inside)
+        m[f"collision_time_{name}"] = float(np.count_nonzero(inside) * dt)
+        m[f"collision_depth_{name}"] = float(max(0.0, -cl.min())) if T else 0.0
+    m["collision"] = bool(m["collisions_tool"] or m["collisions_arm"] or m["collisions_self"])
+    # joint limits (the wrist bend included)
+    lim = chain.limits
+    excess = np.maximum(lim[:, 0] - joints, joints - lim[:, 1])
+    ex = np.max(np.concatenate([excess, wb[:, None]], axis=1), axis=1)
+    viol = ex > 1e-9
+    m["joint_limit_violation_steps"] = int(np.count_nonzero(viol))
+    m["joint_limit_max_excess"] = float(max(0.0, ex.max())) if T else 0.0
+    per_joint = np.count_nonzero(excess > 1e-9, axis=0)
+    m["joint_limit_violation_joints"] = ",".join(
+        chain.joint_names[i] for i in np.flatnonzero(per_joint).tolist()
+    )
+    qd = np.abs(_wrap(np.diff(joints, axis=0))) / dt
+    js = qd.max(axis=1) if T > 1 else np.zeros(0)
+    m["configuration_jumps"] = int(np.count_nonzero(js > JUMP_SPEED))
+    m["max_joint_speed"] = float(js.max()) if js.size else 0.0
+    m["max_torque"] = float(np.abs(efforts).max()) if efforts is not None and efforts.size else 0.0
+    fl = flags or {}
+    m["branch_switches"] = int(np.count_nonzero(fl.get("branch_switch", np.zeros(0, bool))))
+    m["reference_singular_events"] = _rising(
+        np.asarray(fl.get("reference_singular", np.zeros(0, bool)))
+    )
+    m["no_feasible_alpha_steps"] = int(
+        np.count_nonzero(fl.get("no_feasible_alpha", np.zeros(0, bool)))
+    )
+    m["reach_guard_steps"] = int(np.count_nonzero(fl.get("reach_guard", np.zeros(0, bool))))
+    m["held_steps"] = int(np.count_nonzero(fl.get("held", np.zeros(0, bool))))
+    m["self_motion_only_steps"] = int(
+        np.count_nonzero(fl.get("self_motion_only", np.zeros(0, bool)))
+    )
+    m["projected_steps"] = int(np.count_nonzero(fl.get("projected", np.zeros(0, bool))))
+    m["clean_success"] = bool(success and not m["collision"] and not viol.any())
+    m["steps"] = int(T)
+    return m
+
+
+def _point_obstacle_distance(x: Array, ob: Obstacle) -> Array:
+    if isinstance(ob, Sphere):
+        return np.linalg.norm(x - ob.center, axis=1) - ob.radius
+    if isinstance(ob, Capsule):
+        d, _, _ = capsule_distance(x, x, 0.0, ob.a, ob.b, ob.radius)
+        return d
+    if isinstance(ob, Box):
+        local = (x - ob.center) @ ob.rotation
+        q = np.abs(local) - ob.size / 2.0
+        out = np.linalg.norm(np.maximum(q, 0.0), axis=1)
+        return out + np.minimum(q.max(axis=1), 0.0)
+    raise TypeError(type(ob).__name__)
+
+
+def _link_obstacle_distance(
+    chain: Chain, joints: Array, obstacles: Sequence[Obstacle], caps: Sequence[object]
+) -> Array:
+    """Signed distances ``(T, L, M)``; boxes through python-fcl (see core.collision)."""
+    from core.collision import obstacle_distances
+
+    spheres = [o for o in obstacles if not isinstance(o, Box)]
+    boxes = [o for o in obstacles if isinstance(o, Box)]
+    cap = link_capsules(chain)
+    parts = []
+    if spheres:
+        a, b, rad = link_segments(chain, joints, cap)
+        for ob in spheres:
+            if isinstance(ob, Sphere):
+                d, _, _ = capsule_distance(a, b, rad, ob.center, ob.center, ob.radius)
+            else:
+                assert isinstance(ob, Capsule)
+                d, _, _ = capsule_distance(a, b, rad, ob.a, ob.b, ob.radius)
+            parts.append(d[..., None])
+    if boxes:
+        parts.append(obstacle_distances(chain, joints, boxes, capsules=cap).distance)
+    return np.concatenate(parts, axis=2)
+
+
+# -- entry points -------------------------------------------------------------------------
+
+
+def _check(chain: Chain, starts: ArrayLike, targets: Targets, n_obs: int, n_rng: int) -> Array:
+    q = np.asarray(starts, dtype=np.float64)
+    if q.ndim == 1:
+        q = q[None]
+    if q.ndim != 2 or q.shape[1] != chain.dof:
+        raise InputError(f"starts must have shape (N, {chain.dof}), got {q.shape}", field="start")
+    if not np.all(np.isfinite(q)):
+        raise InputError("start joints must be finite", field="start")
+    N = q.shape[0]
+    if len(targets) != N or n_obs != N or n_rng != N:
+        raise InputError(
+            f"{N} starts need {N} targets, obstacle lists and generators "
+            f"(got {len(targets)}, {n_obs}, {n_rng})",
+            field="targets",
+        )
+    return q
+
+
+def simulate_batch(
+    chain: Chain,
+    starts: ArrayLike,
+    targets: Targets,
+    obstacles: Sequence[Sequence[Obstacle]],
+    params: AttractorParams,
+    rngs: Sequence[np.random.Generator],
+    *,
+    should_stop: object = None,
+) -> list[Trajectory]:
+    """Simulate N reaches at once (vectorised across runs: one IK call per step).
+
+    Args:
+        chain: an S-R-S template robot (mrobot9, mrobot7, justin9).
+        starts: start joints ``(N, n)`` [rad].
+        targets: N tool targets (the tool orientation turns from the start's to the
+            target's with the progress along the way; 5-D targets keep the start's roll).
+        obstacles: each run's obstacles.
+        params: the dynamics parameters.
+        rngs: one generator per run (its heading noise is drawn from it up front, so a run
+            never depends on the other runs of the batch).
+        should_stop: optional callable; when it returns True the remaining steps are skipped
+            and the unfinished runs end as timeouts with the reason "stopped".
+
+    Raises:
+        InputError: malformed input or a chain without the closed form.
+    """
+    q = _check(chain, starts, targets, len(obstacles), len(rngs))
+    wall0 = time.perf_counter()
+    sim = _Sim(chain, q, targets, obstacles, params, rngs)
+    p = params
+    active = sim.check_start()
+    stopped = False
+    stop = should_stop if callable(should_stop) else None
+    for k in range(sim.steps):
+        if not active.size:
+            break
+        if stop is not None and k % 50 == 0 and stop():
+            stopped = True
+            break
+        sim.step(active, k)
+        x = sim.x[active]
+        d = np.linalg.norm(sim.target[active] - x, axis=1)
+        done = d < p.eps_tar
+        # stuck: the tool has not moved by stuck_distance for stuck_window
+        moved = np.linalg.norm(x - sim.anchor[active], axis=1) >= p.stuck_distance
+        tnow = (k + 1) * p.dt
+        sim.anchor[active[moved]] = x[moved]
+        sim.tool_last[active[moved]] = tnow
+        stuck = ~done & (tnow - sim.tool_last[active] >= p.stuck_window)
+        for i in active[done].tolist():
+            sim.status[i] = TrajectoryStatus.REACHED.value
+            sim.reason[i] = f"reached the target within {p.eps_tar} m at t = {tnow:.3f} s"
+        for i in active[stuck].tolist():
+            sim.status[i] = TrajectoryStatus.STUCK.value
+            sim.reason[i] = (
+                f"the tool moved less than {p.stuck_distance} m in {p.stuck_window} s "
+                f"(at {d[np.flatnonzero(active == i)[0]]:.3f} m from the target)"
+            )
+        active = active[~done & ~stuck]
+    for i in active.tolist():
+        sim.status[i] = TrajectoryStatus.TIMEOUT.value
+        sim.reason[i] = (
+            "stopped on request" if stopped else f"not reached within {p.max_duration} s"
+        )
+    sim_wall = time.perf_counter() - wall0
+    return [_finish(sim, i, obstacles[i], sim_wall / max(sim.N, 1)) for i in range(sim.N)]
+
+
+def _finish(sim: _Sim, i: int, obstacles: Sequence[Obstacle], wall_share: float) -> Trajectory:
+    p, chain = sim.p, sim.chain
+    T = int(sim.length[i])
+    Q = sim.Q[i, :T]
+    X = sim.X[i, :T]
+    t = np.arange(T, dtype=np.float64) * p.dt
+    vel = np.zeros_like(Q)
+    vel[1:] = _wrap(np.diff(Q, axis=0)) / p.dt
+    acc = np.zeros_like(Q)
+    acc[1:] = np.diff(vel, axis=0) / p.dt
+    t0 = time.perf_counter()
+    eff = inverse_dynamics(chain, Q, vel, acc)
+    dyn_wall = time.perf_counter() - t0
+    flags = {k: v[i, :T] for k, v in sim.flags.items()}
+    m = trajectory_metrics(
+        chain,
+        Q,
+        X,
+        sim.target[i],
+        obstacles,
+        p,
+        speed=sim.V[i, :T],
+        dalpha=sim.dalpha[i, :T],
+        flags=flags,
+        efforts=eff,
+    )
+    status = TrajectoryStatus(sim.status[i])
+    reason = str(sim.reason[i])
+    if status in (TrajectoryStatus.TIMEOUT, TrajectoryStatus.STUCK) and m["collision"]:
+        reason = f"{reason}; it collided on the way (see metrics)"
+        status = TrajectoryStatus.COLLISION
+    share = T / max(int(sim.length.sum()), 1)
+    for key, val in sim.timer.t.items():
+        m[f"{key}_wall_s"] = val * share
+    m["inverse_dynamics_wall_s"] = dyn_wall
+    m["run_wall_s"] = wall_share
+    return Trajectory(
+        status,
+        reason,
+        t,
+        Q,
+        vel,
+        acc,
+        eff,
+        X,
+        sim.A[i, :T],
+        (int(sim.branch[i, 0]), int(sim.branch[i, 1]), int(sim.branch[i, 2])),
+        m,
+    )
+
+
+def simulate(
+    chain: Chain,
+    start: ArrayLike,
+    target: Targets,
+    obstacles: Sequence[Obstacle] = (),
+    params: AttractorParams = AttractorParams(),
+    rng: np.random.Generator | None = None,
+) -> Trajectory:
+    """Simulate one reach from joints ``start (n,)`` to ``target`` (one row), see
+    :func:`simulate_batch`."""
+    gen = rng if rng is not None else np.random.default_rng(0)
+    return simulate_batch(chain, np.atleast_2d(start), target, [tuple(obstacles)], params, [gen])[0]

@@ -1,0 +1,630 @@
+"""Seeded experiment batches: random reaching scenarios, runs, classification, summary.
+
+Scenario family (spec 10.1, every range a field of :class:`ScenarioSpec`): the start is the
+IK of the tool point ``start_position`` with the hand along +x, at ``start_alpha``, on the
+branch with the largest joint-limit margin; the target is drawn uniformly from the box
+``target_x/y/z`` with the start's orientation and kept only if the wrist centre is between
+``reach_min`` and ``reach_max`` from the shoulder (trunk and shoulder at the start's values,
+where the trial keeps them); then ``spheres`` spheres of radius ``sphere_radius`` are put at
+``x0 + s (x_t - x0) + N(0, sphere_sigma^2)`` with s in ``sphere_s``, each redrawn while it
+comes within ``R + sphere_clearance`` of the start or target tool point. The ``elbow``
+variant adds a sphere (radius ``elbow_radius``) at the elbow of the target pose at alpha = 0.
+A draw whose start configuration already touches an obstacle is redrawn as well (added).
+
+Run i of a batch uses ``np.random.SeedSequence(seed).spawn(total)[i]`` (its first child
+draws the scenario, its second the heading noise), so a run never depends on which other
+runs share its chunk.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, fields
+
+import numpy as np
+from numpy.typing import NDArray
+
+from core.arm import arm_fk, arm_geometry
+from core.attractor import AttractorParams, Trajectory, TrajectoryStatus, simulate_batch
+from core.chain import Chain
+from core.collision import obstacle_distances
+from core.errors import InputError
+from core.ik import solve_branch
+from core.ik_types import ALL_BRANCHES, Targets
+from core.obstacles import Obstacle, Sphere
+
+__all__ = [
+    "CLASSES",
+    "FEASIBLE_EXCLUDED",
+    "RunResult",
+    "Scenario",
+    "ScenarioSpec",
+    "classify",
+    "make_scenario",
+    "run_experiments",
+    "start_configuration",
+    "summarize",
+]
+
+Array = NDArray[np.float64]
+
+CLASSES: tuple[str, ...] = (
+    "clean_success",
+    "success_with_contact",
+    "joint_limit_violation",
+    "configuration_jump",
+    "collision",
+    "unavoidable_by_alpha",
+    "stuck",
+    "timeout",
+    "infeasible_target",
+    "infeasible_start",
+)
+"""Outcome classes, in the order of :func:`classify`'s tests (see there)."""
+
+FEASIBLE_EXCLUDED = ("unavoidable_by_alpha", "infeasible_target", "infeasible_start")
+"""Classes of scenarios that are not feasible for the dynamics (left out of the feasible
+success rate, and counted)."""
+
+_R_HAND_X = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # Rz(-pi/2)
+
+
+def _range(name: str, val: object, *, lo: float = -math.inf, positive: bool = False) -> None:
+    ok = isinstance(val, tuple) and len(val) == 2
+    if ok:
+        assert isinstance(val, tuple)
+        ok = all(isinstance(x, int | float) and not isinstance(x, bool) for x in val)
+        ok = ok and all(math.isfinite(float(x)) for x in val) and val[0] <= val[1]
+        ok = ok and float(val[0]) >= lo and (not positive or float(val[0]) > 0)
+    if not ok:
+        raise InputError(
+            f"{name} must be a range [lo, hi] of finite numbers with lo <= hi"
+            + (f" and lo >= {lo}" if lo > -math.inf else "")
+            + (" and lo > 0" if positive else "")
+            + f", got {val!r}",
+            field=name,
+            value=val,
+        )
+
+
+@dataclass(frozen=True, kw_only=True)
+class ScenarioSpec:
+    """The random scenario family (spec 10.1 defaults). Lengths [m], angles [rad].
+
+    Attributes:
+        start_position: start tool point (hand along +x).
+        start_alpha: alpha of the start configuration.
+        target_x, target_y, target_z: box the target tool point is drawn from.
+        reach_min, reach_max: kept targets have their wrist centre this far from the shoulder.
+        spheres: range of the number of spheres (inclusive integers).
+        sphere_radius: sphere radius range.
+        sphere_s: range of the position of a sphere along the start-target line (0..1).
+        sphere_sigma: standard deviation of the sphere's offset from that line.
+        sphere_clearance: a sphere is redrawn while it comes within R + this of the start or
+            target tool point.
+        variant: ``"none"`` or ``"elbow"`` (adds a sphere at the target's elbow at alpha = 0).
+        elbow_radius: radius range of the elbow sphere.
+        max_tries: draws per scenario before giving up (InputError: the ranges are too tight).
+    """
+
+    start_position: tuple[float, float, float] = (0.55, 0.25, 0.20)
+    start_alpha: float = 0.0
+    target_x: tuple[float, float] = (0.45, 0.75)
+    target_y: tuple[float, float] = (-0.15, 0.45)
+    target_z: tuple[float, float] = (0.05, 0.45)
+    reach_min: float = 0.2
+    reach_max: float = 0.6
+    spheres: tuple[int, int] = (1, 2)
+    sphere_radius: tuple[float, float] = (0.03, 0.07)
+    sphere_s: tuple[float, float] = (0.35, 0.65)
+    sphere_sigma: float = 0.03
+    sphere_clearance: float = 0.08
+    variant: str = "none"
+    elbow_radius: tuple[float, float] = (0.04, 0.06)
+    max_tries: int = 10000
+
+    def __post_init__(self) -> None:
+        sp = self.start_position
+        if not (
+            isinstance(sp, tuple)
+            and len(sp) == 3
+            and all(isinstance(x, int | float) and math.isfinite(x) for x in sp)
+        ):
+            raise InputError("start_position must be 3 finite numbers", field="start_position")
+        for name in ("target_x", "target_y", "target_z"):
+            _range(name, getattr(self, name))
+        _range("sphere_radius", self.sphere_radius, positive=True)
+        _range("elbow_radius", self.elbow_radius, positive=True)
+        _range("sphere_s", self.sphere_s, lo=0.0)
+        if self.sphere_s[1] > 1.0:
+            raise InputError("sphere_s must lie in [0, 1]", field="sphere_s", value=self.sphere_s)
+        sc = self.spheres
+        if not (
+            isinstance(sc, tuple)
+            and len(sc) == 2
+            and all(isinstance(x, int) and not isinstance(x, bool) for x in sc)
+            and 0 <= sc[0] <= sc[1] <= 8
+        ):
+            raise InputError(
+                f"spheres must be an integer range [lo, hi] with 0 <= lo <= hi <= 8, got {sc!r}",
+                field="spheres",
+                value=sc,
+            )
+        for name in ("start_alpha", "reach_min", "reach_max", "sphere_sigma", "sphere_clearance"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise InputError(f"{name} must be a finite number, got {v!r}", field=name)
+        for name in ("reach_min", "sphere_sigma", "sphere_clearance"):
+            if getattr(self, name) < 0:
+                raise InputError(f"{name} must be >= 0", field=name, value=getattr(self, name))
+        if not self.reach_min < self.reach_max:
+            raise InputError(
+                f"reach_min ({self.reach_min}) must be < reach_max ({self.reach_max})",
+                field="reach_max",
+            )
+        if self.variant not in ("none", "elbow"):
+            raise InputError(
+                f"unknown variant {self.variant!r}; valid: 'none', 'elbow'",
+                field="variant",
+                value=self.variant,
+            )
+        if not isinstance(self.max_tries, int) or isinstance(self.max_tries, bool):
+            raise InputError("max_tries must be an integer", field="max_tries")
+        if not 1 <= self.max_tries <= 1_000_000:
+            raise InputError("max_tries must be in [1, 1000000]", field="max_tries")
+
+    def to_dict(self) -> dict[str, object]:
+        """All fields by name (ranges as lists)."""
+        return {
+            f.name: list(v) if isinstance(v := getattr(self, f.name), tuple) else v
+            for f in fields(self)
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, object]) -> ScenarioSpec:
+        """A spec from a mapping (lists become ranges; missing keys keep their defaults).
+
+        Raises:
+            InputError: an unknown key or an invalid value.
+        """
+        names = {f.name for f in fields(cls)}
+        kw: dict[str, object] = {}
+        for key, val in d.items():
+            if key not in names:
+                raise InputError(
+                    f"unknown scenario field '{key}'; valid: {sorted(names)}", field=key
+                )
+            kw[key] = tuple(val) if isinstance(val, list) else val
+        try:
+            return cls(**kw)  # type: ignore[arg-type]
+        except TypeError as exc:  # pragma: no cover - guarded by the names check
+            raise InputError(str(exc), field="scenario") from None
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One drawn scenario.
+
+    Attributes:
+        index: run index in the batch.
+        start: start joints ``(n,)`` [rad].
+        target: target tool pose ``(4, 4)`` in S.
+        obstacles: the obstacles (ids ``s0``, ``s1``, ... and ``elbow``).
+        feasible: the target has a feasible alpha on the start branch (joint limits, wrist
+            bend, obstacles) at the trial's trunk and shoulder.
+        rejected: draws rejected before this one was kept.
+    """
+
+    index: int
+    start: Array
+    target: Array
+    obstacles: tuple[Obstacle, ...]
+    feasible: bool = True
+    rejected: int = 0
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """The outcome of one run.
+
+    Attributes:
+        index: run index 0..total-1.
+        seed: the run's own seed, ``SeedSequence(seed).spawn(total)[index].generate_state(1)[0]``.
+        status: the trajectory status value.
+        classification: one of :data:`CLASSES`.
+        metrics: spec 10.2 metrics (wall-clock fields end in ``_wall_s``).
+        scenario: the scenario.
+        trajectory: the trajectory when it was asked for, else None.
+    """
+
+    index: int
+    seed: int
+    status: str
+    classification: str
+    metrics: dict[str, float | int | bool | str]
+    scenario: Scenario
+    trajectory: Trajectory | None
+
+
+_START_CACHE: dict[tuple[str, tuple[float, ...], float], Array] = {}
+
+
+def start_configuration(chain: Chain, spec: ScenarioSpec) -> Array:
+    """Start joints ``(n,)``: IK of ``start_position`` (hand +x) at ``start_alpha`` with the
+    trunk and shoulder at 0, on the branch with the largest joint-limit margin.
+
+    Raises:
+        InputError: the chain is not an S-R-S arm, or no branch is feasible there.
+    """
+    key = (chain.content_hash(), tuple(spec.start_position), float(spec.start_alpha))
+    if key in _START_CACHE:
+        return _START_CACHE[key].copy()
+    if arm_geometry(chain) is None:
+        raise InputError(f"robot '{chain.name}' is not of the mrobot S-R-S type", field="robot")
+    T = np.eye(4)
+    T[:3, :3] = _R_HAND_X
+    T[:3, 3] = spec.start_position
+    tg = Targets.from_poses(T)
+    best, best_margin = None, -np.inf
+    lim = chain.limits
+    for br in ALL_BRANCHES:
+        st = solve_branch(
+            chain,
+            tg,
+            trunk=0.0,
+            shoulder=0.0,
+            alpha=spec.start_alpha,
+            branch=(br.shoulder, br.elbow, br.wrist),
+        )
+        if not (st.reach[0] and st.feasible_here[0]):
+            continue
+        q = st.joints[0]
+        margin = float(np.min(np.minimum(q - lim[:, 0], lim[:, 1] - q)))
+        if margin > best_margin:
+            best, best_margin = q, margin
+    if best is None:
+        raise InputError(
+            "no branch reaches start_position at start_alpha within the limits",
+            field="start_position",
+            value=list(spec.start_position),
+        )
+    _START_CACHE[key] = best.copy()
+    return best
+
+
+def _elbow_at(chain: Chain, T: Array, start: Array, alpha: float) -> Array | None:
+    g = arm_geometry(chain)
+    assert g is not None
+    o = g.arm_offset
+    br = np.where(start[[o + 1, o + 3, o + 5]] >= 0, 1, -1)
+    st = solve_branch(
+        chain,
+        Targets.from_poses(T),
+        trunk=float(start[0]) if g.body else 0.0,
+        shoulder=float(start[1]) if g.body else 0.0,
+        alpha=alpha,
+        branch=br,
+    )
+    if not st.reach[0]:
+        return None
+    b = np.array([start[0] if g.body else 0.0])
+    gm = np.array([start[1] if g.body else 0.0])
+    _, _, pts = arm_fk(g, b, gm, st.joints[:, o:])
+    return pts[0, 1]
+
+
+def _target_feasible(chain: Chain, T: Array, start: Array, obstacles: Sequence[Obstacle]) -> bool:
+    g = arm_geometry(chain)
+    assert g is not None
+    o = g.arm_offset
+    br = np.where(start[[o + 1, o + 3, o + 5]] >= 0, 1, -1)
+    st = solve_branch(
+        chain,
+        Targets.from_poses(T),
+        trunk=float(start[0]) if g.body else 0.0,
+        shoulder=float(start[1]) if g.body else 0.0,
+        alpha=0.0,
+        branch=br,
+        obstacles=obstacles,
+    )
+    return bool(st.reach[0] and st.feasible.count[0] > 0)
+
+
+def make_scenario(
+    chain: Chain, spec: ScenarioSpec, rng: np.random.Generator, index: int
+) -> Scenario:
+    """Draw one scenario of the family ``spec`` from ``rng`` (see the module docstring).
+
+    Raises:
+        InputError: no acceptable scenario within ``spec.max_tries`` draws.
+    """
+    start = start_configuration(chain, spec)
+    g = arm_geometry(chain)
+    assert g is not None
+    o = g.arm_offset
+    b = np.array([start[0] if g.body else 0.0])
+    gm = np.array([start[1] if g.body else 0.0])
+    R0, x0, pts = arm_fk(g, b, gm, start[None, o:])
+    x0 = x0[0]
+    p_sh = pts[0, 0]
+    hand = R0[0, :, 1]
+    rejected = 0
+    for _ in range(spec.max_tries):
+        xt = np.array(
+            [
+                rng.uniform(*spec.target_x),
+                rng.uniform(*spec.target_y),
+                rng.uniform(*spec.target_z),
+            ]
+        )
+        d = float(np.linalg.norm(xt - g.lh * hand - p_sh))
+        if not spec.reach_min < d < spec.reach_max:
+            rejected += 1
+            continue
+        T = np.eye(4)
+        T[:3, :3] = R0[0]
+        T[:3, 3] = xt
+        obstacles: list[Obstacle] = []
+        n_sph = int(rng.integers(spec.spheres[0], spec.spheres[1] + 1))
+        ok = True
+        for j in range(n_sph):
+            for _ in range(spec.max_tries):
+                R = float(rng.uniform(*spec.sphere_radius))
+                s = float(rng.uniform(*spec.sphere_s))
+                c = x0 + s * (xt - x0) + rng.normal(0.0, spec.sphere_sigma, 3)
+                near = min(np.linalg.norm(c - x0), np.linalg.norm(c - xt))
+                if near >= R + spec.sphere_clearance:
+                    obstacles.append(Sphere(c, R, id=f"s{j}"))
+                    break
+                rejected += 1
+            else:
+                ok = False
+                break
+        if not ok:
+            continue
+        if spec.variant == "elbow":
+            E = _elbow_at(chain, T, start, 0.0)
+            if E is None:
+                rejected += 1
+                continue
+            obstacles.append(Sphere(E, float(rng.uniform(*spec.elbow_radius)), id="elbow"))
+        if obstacles:
+            dist = obstacle_distances(chain, start, obstacles).distance
+            if float(dist.min()) < 0:
+                rejected += 1
+                continue
+        feasible = _target_feasible(chain, T, start, obstacles)
+        return Scenario(index, start.copy(), T, tuple(obstacles), feasible, rejected)
+    raise InputError(
+        f"no acceptable scenario in {spec.max_tries} draws: the ranges are too tight",
+        field="max_tries",
+        value=spec.max_tries,
+    )
+
+
+def classify(traj_status: str, metrics: Mapping[str, object], scenario: Scenario) -> str:
+    """The outcome class of a run (first match wins).
+
+    infeasible_start: the trajectory could not start (status infeasible).
+    unavoidable_by_alpha: an arm body penetrated an obstacle while every alpha would have.
+    infeasible_target: not reached, and the target has no feasible alpha on the branch.
+    For runs that reached the target: success_with_contact (some collision),
+    joint_limit_violation, configuration_jump (a joint faster than 10 rad/s),
+    else clean_success. For the others: collision, joint_limit_violation, stuck, timeout.
+    """
+    if traj_status == TrajectoryStatus.INFEASIBLE.value:
+        return "infeasible_start"
+    if int(metrics.get("unavoidable_collision_steps", 0)) > 0:  # type: ignore[call-overload]
+        return "unavoidable_by_alpha"
+    success = bool(metrics.get("success", False))
+    collided = bool(metrics.get("collision", False))
+    jl = int(metrics.get("joint_limit_violation_steps", 0)) > 0  # type: ignore[call-overload]
+    jump = int(metrics.get("configuration_jumps", 0)) > 0  # type: ignore[call-overload]
+    if not success and not scenario.feasible:
+        return "infeasible_target"
+    if success:
+        if collided:
+            return "success_with_contact"
+        if jl:
+            return "joint_limit_violation"
+        if jump:
+            return "configuration_jump"
+        return "clean_success"
+    if collided:
+        return "collision"
+    if jl:
+        return "joint_limit_violation"
+    if traj_status == TrajectoryStatus.STUCK.value:
+        return "stuck"
+    return "timeout"
+
+
+def _unavoidable_steps(chain: Chain, traj: Trajectory, scenario: Scenario, radii_ok: bool) -> int:
+    """Steps where an arm body (upper arm, elbow, forearm) penetrates an obstacle and every
+    alpha on the circle would too."""
+    from core.arm import circle, shoulder_frame
+    from core.attractor import _arm_clearance, _body_capsules, _pack
+
+    if not radii_ok:
+        return 0
+    g = arm_geometry(chain)
+    assert g is not None
+    o = g.arm_offset
+    Q = traj.joints
+    T = Q.shape[0]
+    b = Q[:, 0] if g.body else np.zeros(T)
+    gm = Q[:, 1] if g.body else np.zeros(T)
+    R, x, pts = arm_fk(g, b, gm, Q[:, o:])
+    links = chain.links
+    radii = (links[o + 2].radius, links[o + 3].radius, links[o + 4].radius)
+    body = _body_capsules(chain, g, Q[:1])[0]
+    obs = tuple(scenario.obstacles) + tuple(body)
+    if not obs:
+        return 0
+    pk = _pack([obs] * T)
+    here = _arm_clearance(pk, pts[:, 0:1], pts[:, 1:2], pts[:, 2:3], radii)[:, 0]
+    rows = np.flatnonzero(here < 0)
+    if not rows.size:
+        return 0
+    R_sh, p_sh = shoulder_frame(g, b[rows], gm[rows])
+    c = circle(g, R_sh, p_sh, x[rows], R[rows, :, 1])
+    al = np.broadcast_to(np.linspace(-np.pi, np.pi, 180, endpoint=False), (rows.size, 180))
+    ca, sa = np.cos(al)[..., None], np.sin(al)[..., None]
+    E_sh = c.a_c[:, None, None] * c.n[:, None, :] + c.r[:, None, None] * (
+        ca * c.u[:, None, :] + sa * c.v[:, None, :]
+    )
+    E = np.einsum("bij,bkj->bki", R_sh, E_sh) + p_sh[:, None, :]
+    W = np.broadcast_to(pts[rows, 2:3], E.shape)
+    S = np.broadcast_to(pts[rows, 0:1], E.shape)
+    cl = _arm_clearance(pk.take(rows), S, E, W, radii)
+    return int(np.count_nonzero(cl.max(axis=1) < 0))
+
+
+def run_experiments(
+    chain: Chain,
+    spec: ScenarioSpec,
+    params: AttractorParams,
+    *,
+    seed: int,
+    total: int,
+    indices: Sequence[int],
+    keep_trajectories: bool = False,
+    should_stop: Callable[[], bool] | None = None,
+    on_progress: Callable[[int], None] | None = None,
+    batch_size: int = 500,
+) -> list[RunResult]:
+    """Run the experiments ``indices`` of a batch of ``total`` (vectorised across runs).
+
+    Run i uses ``np.random.SeedSequence(seed).spawn(total)[i]``; its result is bit-identical
+    whatever other indices are in ``indices`` and whatever ``batch_size`` is.
+
+    Args:
+        chain: the robot.
+        spec: the scenario family.
+        params: the dynamics parameters.
+        seed: the batch seed (>= 0).
+        total: number of runs in the whole batch.
+        indices: the runs to do here (each in 0..total-1).
+        keep_trajectories: keep each run's trajectory in its result.
+        should_stop: polled between steps and batches; True stops (the results so far are
+            returned; unfinished runs are left out).
+        on_progress: called with the number of runs finished so far.
+        batch_size: runs simulated together.
+
+    Raises:
+        InputError: bad seed, total, indices or batch_size.
+    """
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise InputError(f"seed must be an integer >= 0, got {seed!r}", field="seed")
+    if isinstance(total, bool) or not isinstance(total, int | np.integer) or total < 1:
+        raise InputError(f"total must be an integer >= 1, got {total!r}", field="total")
+    idx = [int(i) for i in indices]
+    bad = [i for i in idx if not 0 <= i < total]
+    if bad:
+        raise InputError(f"index {bad[0]} is outside 0..{total - 1}", field="indices", value=bad[0])
+    if batch_size < 1:
+        raise InputError("batch_size must be >= 1", field="batch_size")
+    children = np.random.SeedSequence(int(seed)).spawn(int(total))
+    out: list[RunResult] = []
+    o = arm_geometry(chain)
+    radii_ok = o is not None
+    for b0 in range(0, len(idx), batch_size):
+        if should_stop is not None and should_stop():
+            break
+        chunk = idx[b0 : b0 + batch_size]
+        t0 = time.perf_counter()
+        scen, rngs, seeds = [], [], []
+        for i in chunk:
+            child = children[i]
+            s_scen, s_dyn = child.spawn(2)
+            scen.append(make_scenario(chain, spec, np.random.default_rng(s_scen), i))
+            rngs.append(np.random.default_rng(s_dyn))
+            seeds.append(int(child.generate_state(1)[0]))
+        scen_wall = (time.perf_counter() - t0) / max(len(chunk), 1)
+        targets = Targets.from_poses(np.stack([s.target for s in scen]))
+        trajs = simulate_batch(
+            chain,
+            np.stack([s.start for s in scen]),
+            targets,
+            [s.obstacles for s in scen],
+            params,
+            rngs,
+            should_stop=should_stop,
+        )
+        stopped = should_stop is not None and should_stop()
+        for i, s, tr, sd in zip(chunk, scen, trajs, seeds, strict=True):
+            if stopped and tr.reason == "stopped on request":
+                continue
+            m = dict(tr.metrics)
+            t1 = time.perf_counter()
+            m["unavoidable_collision_steps"] = _unavoidable_steps(chain, tr, s, radii_ok)
+            m["classify_wall_s"] = time.perf_counter() - t1
+            m["scenario_wall_s"] = scen_wall
+            m["scenario_feasible"] = s.feasible
+            m["scenario_rejected"] = s.rejected
+            cls = classify(tr.status.value, m, s)
+            out.append(
+                RunResult(i, sd, tr.status.value, cls, m, s, tr if keep_trajectories else None)
+            )
+        if on_progress is not None:
+            on_progress(len(out))
+        if stopped:
+            break
+    return out
+
+
+def _median(xs: list[float]) -> float:
+    a = np.asarray([x for x in xs if math.isfinite(x)], dtype=np.float64)
+    return float(np.median(a)) if a.size else float("nan")
+
+
+def summarize(results: Sequence[RunResult]) -> dict[str, object]:
+    """Batch statistics: rates, class counts, medians and maxima of the main metrics, and
+    the wall-clock split (sums of the ``*_wall_s`` fields)."""
+    n = len(results)
+    counts = {c: 0 for c in CLASSES}
+    for r in results:
+        counts[r.classification] = counts.get(r.classification, 0) + 1
+    feasible = [r for r in results if r.classification not in FEASIBLE_EXCLUDED]
+
+    def rate(rs: Sequence[RunResult], key: str) -> float:
+        return float(np.mean([bool(r.metrics.get(key)) for r in rs])) if rs else float("nan")
+
+    def frac(rs: Sequence[RunResult], key: str) -> float:
+        if not rs:
+            return float("nan")
+        return float(np.mean([float(r.metrics.get(key, 0)) > 0 for r in rs]))
+
+    def col(key: str) -> list[float]:
+        return [float(r.metrics[key]) for r in results if key in r.metrics]
+
+    wall: dict[str, float] = {}
+    for r in results:
+        for k, v in r.metrics.items():
+            if k.endswith("_wall_s") and isinstance(v, int | float):
+                wall[k] = wall.get(k, 0.0) + float(v)
+    return {
+        "runs": n,
+        "feasible_runs": len(feasible),
+        "success_rate": rate(results, "success"),
+        "success_rate_feasible": rate(feasible, "success"),
+        "clean_success_rate_feasible": rate(feasible, "clean_success"),
+        "collision_rate": rate(results, "collision"),
+        "collision_rate_feasible": rate(feasible, "collision"),
+        "joint_limit_violation_rate": frac(results, "joint_limit_violation_steps"),
+        "configuration_jump_rate": frac(results, "configuration_jumps"),
+        "no_feasible_alpha_rate": frac(results, "no_feasible_alpha_steps"),
+        "reach_guard_rate": frac(results, "reach_guard_steps"),
+        "held_rate": frac(results, "held_steps"),
+        "classes": counts,
+        "median_path_ratio": _median(col("path_ratio")),
+        "median_time_to_target": _median(col("time_to_target")),
+        "median_alpha_travel": _median(col("alpha_travel")),
+        "min_clearance_tool": min(col("min_clearance_tool"), default=float("nan")),
+        "min_clearance_arm": min(col("min_clearance_arm"), default=float("nan")),
+        "max_joint_speed": max(col("max_joint_speed"), default=float("nan")),
+        "max_torque": max(col("max_torque"), default=float("nan")),
+        "wall_s": wall,
+    }

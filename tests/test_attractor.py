@@ -1,0 +1,146 @@
+"""Tests of core.attractor: one reach around an obstacle, parameters, metrics, sector forces."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.attractor import (
+    AttractorParams,
+    TrajectoryStatus,
+    _edge_force,
+    simulate,
+    simulate_batch,
+    trajectory_metrics,
+)
+from core.errors import InputError
+from core.experiments import ScenarioSpec, start_configuration
+from core.fk import fk
+from core.ik_types import Targets
+from core.obstacles import Sphere
+from core.presets import mrobot9
+
+
+@pytest.fixture(scope="module")
+def reach() -> tuple[object, ...]:
+    ch = mrobot9()
+    q0 = start_configuration(ch, ScenarioSpec())
+    T0 = fk(ch, q0)
+    T1 = T0.copy()
+    T1[:3, 3] = [0.70, 0.05, 0.30]
+    x0 = T0[:3, 3]
+    centre = x0 + 0.5 * (T1[:3, 3] - x0) + np.array([0.0, 0.0, 0.01])
+    obs = [Sphere(centre, 0.04, id="a")]
+    tr = simulate(ch, q0, Targets.from_poses(T1), obs, AttractorParams(), np.random.default_rng(1))
+    return ch, q0, T1, obs, tr
+
+
+def test_reach_around_obstacle(reach: tuple[object, ...]) -> None:
+    """A reach with a sphere on the straight line gets to the target without any contact."""
+    _, _, T1, _, tr = reach
+    assert tr.status is TrajectoryStatus.REACHED, tr.reason
+    m = tr.metrics
+    assert m["success"] and m["clean_success"]
+    assert m["min_clearance_tool"] > 0 and m["min_clearance_arm"] > 0
+    assert m["joint_limit_violation_steps"] == 0 and m["configuration_jumps"] == 0
+    assert np.linalg.norm(tr.ee_position[-1] - T1[:3, 3]) < 0.01
+    assert m["path_ratio"] > 1.0  # it went around
+
+
+def test_trajectory_is_consistent(reach: tuple[object, ...]) -> None:
+    """Joints reproduce the recorded tool path by FK, and velocities are the joint differences."""
+    ch, q0, _, _, tr = reach
+    T = fk(ch, tr.joints)
+    np.testing.assert_allclose(T[:, :3, 3], tr.ee_position, atol=1e-9)
+    np.testing.assert_allclose(tr.joints[0], q0)
+    dt = tr.t[1] - tr.t[0]
+    np.testing.assert_allclose(tr.velocities[1:], np.diff(tr.joints, axis=0) / dt, atol=1e-9)
+    assert tr.efforts.shape == tr.joints.shape and np.all(np.isfinite(tr.efforts))
+
+
+def test_batch_matches_single_runs(reach: tuple[object, ...]) -> None:
+    """A run simulated inside a batch is bit-identical to the same run alone."""
+    ch, q0, T1, obs, _ = reach
+    p = AttractorParams(max_duration=0.5)
+    T2 = T1.copy()
+    T2[:3, 3] = [0.6, 0.35, 0.3]
+    tg = Targets.from_poses(np.stack([T1, T2]))
+    both = simulate_batch(
+        ch,
+        np.stack([q0, q0]),
+        tg,
+        [obs, ()],
+        p,
+        [np.random.default_rng(1), np.random.default_rng(2)],
+    )
+    alone = simulate(ch, q0, Targets.from_poses(T2), (), p, np.random.default_rng(2))
+    np.testing.assert_array_equal(both[1].joints, alone.joints)
+
+
+def test_params_round_trip_and_errors() -> None:
+    """Parameters round-trip through dicts; unknown names and bad values are InputErrors."""
+    p = AttractorParams(lam_tar=4.0)
+    assert AttractorParams.from_dict(p.to_dict()) == p
+    with pytest.raises(InputError) as e:
+        AttractorParams.from_dict({"lam_tarr": 1.0})
+    assert e.value.field == "lam_tarr"
+    with pytest.raises(InputError):
+        AttractorParams(dt=-1.0)
+    with pytest.raises(InputError):
+        AttractorParams.from_dict({"v_max": "fast"})
+
+
+def test_infeasible_start_is_a_status() -> None:
+    """A start outside the joint limits ends at once as infeasible with a reason."""
+    ch = mrobot9()
+    q = np.zeros(9)
+    q[5] = -0.5  # elbow below its lower limit 0
+    tr = simulate(ch, q, Targets.from_poses(fk(ch, q)), ())
+    assert tr.status is TrajectoryStatus.INFEASIBLE
+    assert "limits" in tr.reason and tr.joints.shape == (1, 9)
+
+
+def test_metrics_on_hand_made_trajectory() -> None:
+    """Path length, jumps, limit violations and collision edges of a hand-made path are
+    counted exactly."""
+    ch = mrobot9()
+    q0 = start_configuration(ch, ScenarioSpec())
+    p = AttractorParams()
+    T = 6
+    Q = np.tile(q0, (T, 1))
+    Q[3:, 2] += 0.1  # one step of 0.1 rad in 5 ms: 20 rad/s
+    Q[:, 5] = 0.0  # the elbow exactly at its lower limit: no violation ...
+    Q[5, 5] = -0.02  # ... but below it by 0.02 rad at the last step
+    base = np.array([0.3, -0.6, 0.9])  # away from the robot's links
+    x = base + np.outer(np.arange(T) * 0.01, [1.0, 0.0, 0.0])
+    target = base + np.array([0.05, 0.0, 0.0])
+    # the tool sphere (r_ee = 0.03) overlaps this sphere at steps 1, 2 and 3 only
+    obs = [Sphere(base + np.array([0.02, 0.0, -0.05]), 0.0225, id="o")]
+    m = trajectory_metrics(ch, Q, x, target, obs, p)
+    assert m["path_length"] == pytest.approx(0.05)
+    assert m["path_ratio"] == pytest.approx(1.0)
+    assert m["success"] and m["time_to_target"] == pytest.approx(5 * p.dt)
+    assert m["configuration_jumps"] == 1
+    assert m["max_joint_speed"] == pytest.approx(0.1 / p.dt)
+    assert m["joint_limit_violation_steps"] == 1
+    assert m["joint_limit_max_excess"] == pytest.approx(0.02)
+    assert m["joint_limit_violation_joints"] == "elbow"
+    assert m["collisions_tool"] == 1
+    assert m["collision_time_tool"] == pytest.approx(3 * p.dt)
+    assert m["collisions_arm"] == 0
+    assert m["collision"] and not m["clean_success"]
+
+
+def test_edge_force_pushes_out_of_sectors() -> None:
+    """Inside a forbidden sector the edge force points to the nearer edge with full strength."""
+    lo = np.array([[0.5, 2.0]])
+    hi = np.array([[1.5, 4.0]])  # forbidden: (1.5, 2.0) and (4.0 - 2pi, 0.5)
+    cnt = np.array([2])
+    f_in_gap = _edge_force(lo, hi, cnt, np.array([1.6]), 0.15)
+    assert f_in_gap[0] == pytest.approx(-1.0, abs=0.02)  # nearer edge 1.5: pushed down
+    f_mid = _edge_force(lo, hi, cnt, np.array([1.0]), 0.15)
+    assert abs(f_mid[0]) < 0.1  # balanced between the edges of a window
+    full = _edge_force(
+        np.array([[-np.pi]]), np.array([[np.pi]]), np.array([1]), np.array([0.3]), 0.15
+    )
+    assert full[0] == 0.0
