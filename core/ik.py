@@ -608,6 +608,7 @@ def solve_branch(
     branch: ArrayLike,
     prev: ArrayLike | None = None,
     obstacles: Sequence[Obstacle] = (),
+    row_obstacles: Sequence[Sequence[Obstacle]] | None = None,
     wrist_bend: float | None = DEFAULT_WRIST_BEND,
 ) -> BranchStep:
     """Closed-form IK on a given branch at a given alpha, with the branch's feasible arcs.
@@ -620,6 +621,8 @@ def solve_branch(
         branch: signs ``(N, 3)`` or ``(3,)`` of (shoulder, elbow, wrist).
         prev: previous joint vectors ``(N, n)``: used at singularities (continuity).
         obstacles, wrist_bend: constraints, as in :func:`solve`.
+        row_obstacles: instead of ``obstacles``, one obstacle list per target (each run of a
+            batch of trajectories has its own scene).
     """
     g = arm_geometry(chain)
     if g is None:
@@ -646,7 +649,18 @@ def solve_branch(
         assert beta is not None and gamma is not None
     else:
         beta, gamma = np.zeros(N), np.zeros(N)
-    opts = _Options(al, "max_margin", 0.0, seeds, None, tuple(obstacles), "best", wrist_bend)
+    rows_obs = None
+    if row_obstacles is not None:
+        if len(row_obstacles) != N:
+            raise InputError(
+                f"row_obstacles must have one list per target ({N})", field="row_obstacles"
+            )
+        if obstacles:
+            raise InputError("give obstacles or row_obstacles, not both", field="obstacles")
+        rows_obs = tuple(tuple(r) for r in row_obstacles)
+    opts = _Options(
+        al, "max_margin", 0.0, seeds, None, tuple(obstacles), "best", wrist_bend, rows_obs
+    )
     cf = _ClosedForm(chain, g, targets, beta, gamma, opts)
     cf.prepare()
     J = np.full((N, chain.dof), np.nan)
@@ -683,6 +697,7 @@ class _Options:
     obstacles: tuple[Obstacle, ...]
     branches: str
     wrist_bend: float | None
+    row_obstacles: tuple[tuple[Obstacle, ...], ...] | None = None
 
     def rows(self, idx: NDArray[np.intp]) -> _Options:
         return _Options(
@@ -694,6 +709,7 @@ class _Options:
             self.obstacles,
             self.branches,
             self.wrist_bend,
+            None if self.row_obstacles is None else tuple(self.row_obstacles[i] for i in idx),
         )
 
 
@@ -846,7 +862,9 @@ class _ClosedForm:
         self.bodies = _arm_bodies(self.chain, g)
         self.obs: list[tuple[Array, NDArray[np.bool_]]] = []
         idx = np.flatnonzero(reach)
-        if self.compiled and o.obstacles:
+        if o.row_obstacles is not None:
+            self.obs = self._row_obstacle_roots(o.row_obstacles, reach)
+        elif self.compiled and o.obstacles:
             b = self.bodies
             self.obs = sector_kernel.obstacle_roots(
                 o.obstacles,
@@ -856,7 +874,7 @@ class _ClosedForm:
                 OBSTACLE_MARGIN,
                 tol=TOLERANCES["obstacle_boundary_rad"],
             )
-        for ob in () if self.compiled else o.obstacles:
+        for ob in () if self.compiled or o.row_obstacles is not None else o.obstacles:
             roots = np.full((N, 1), np.nan)
             blocked = np.zeros(N, bool)
             if idx.size:
@@ -1126,6 +1144,45 @@ class _ClosedForm:
             )[:, 0]
             ok[r_, k_] &= cl >= -1e-12
         return ok
+
+    def _row_obstacle_roots(
+        self, row_obstacles: tuple[tuple[Obstacle, ...], ...], reach: NDArray[np.bool_]
+    ) -> list[tuple[Array, NDArray[np.bool_]]]:
+        """Obstacle sign changes when every target has its own obstacles (one entry per
+        obstacle slot; rows without an obstacle in a slot have no roots there)."""
+        b = self.bodies
+        radii = (b.r_upper, b.r_elbow, b.r_fore)
+        tol = TOLERANCES["obstacle_boundary_rad"]
+        if self.compiled:
+            return sector_kernel.obstacle_roots_per_row(
+                row_obstacles, self._geo(), reach, radii, OBSTACLE_MARGIN, tol=tol
+            )
+        N = self.N
+        width = max([0] + [len(r) for r in row_obstacles])
+        out: list[tuple[Array, NDArray[np.bool_]]] = []
+        for k in range(width):
+            found: list[tuple[int, Array, bool]] = []
+            for i in range(N):
+                if k < len(row_obstacles[i]) and reach[i]:
+                    sel = np.array([i])
+                    rr, bb = obstacle_boundaries(
+                        row_obstacles[i][k],
+                        b,
+                        _sub_circle(self.c, sel),
+                        self.R_sh[sel],
+                        self.p_sh[sel],
+                        OBSTACLE_MARGIN,
+                        tol=tol,
+                    )
+                    found.append((i, rr[0], bool(bb[0])))
+            M = max([1] + [r.shape[0] for _, r, _ in found])
+            roots = np.full((N, M), np.nan)
+            start = np.zeros(N, bool)
+            for i, r, st in found:
+                roots[i, : r.shape[0]] = r
+                start[i] = st
+            out.append((roots, start))
+        return out
 
     def _geo(self) -> Array:
         """Circle and shoulder frame per target ``(N, 26)`` for the compiled obstacle kernel."""

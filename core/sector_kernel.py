@@ -35,7 +35,13 @@ HAVE_NUMBA = numba is not None
 
 _F = TypeVar("_F", bound=Callable[..., Any])
 
-__all__ = ["HAVE_NUMBA", "branch_arcs", "forbidden_arcs"]
+__all__ = [
+    "HAVE_NUMBA",
+    "branch_arcs",
+    "forbidden_arcs",
+    "obstacle_roots",
+    "obstacle_roots_per_row",
+]
 
 Array = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
@@ -788,7 +794,7 @@ def _obstacle_rows(
     tol: float,
 ) -> Any:
     N = geo.shape[0]
-    n_obs = kinds.shape[0]
+    n_obs = kinds.shape[1]
     roots = np.full((N, n_obs, MAX_OBSTACLE_ROOTS), np.nan)
     start = np.zeros((N, n_obs), np.bool_)
     h0 = TWO_PI / grid
@@ -809,7 +815,9 @@ def _obstacle_rows(
         lip = geo[i, 1] * (1.0 + 1e-9) + 1e-15
         lu = math.sqrt(geo[i, 0] ** 2 + geo[i, 1] ** 2)  # |E' - S'| = Lu for every alpha
         for o in range(n_obs):
-            kind, d = kinds[o], data[o]
+            kind, d = kinds[i, o], data[i, o]
+            if kind < 0:
+                continue
             if kind == 0:
                 # every moving point is within Lu of S or within |W - E| of W: a sphere
                 # farther than that (plus the radii) is clear for every alpha
@@ -902,7 +910,48 @@ def obstacle_roots(
     """Sign changes of each obstacle's clearance on each target's circle (compiled version
     of :func:`core.redundancy.obstacle_boundaries`): one ``(roots (N, M), start (N,))`` per
     obstacle. ``geo (N, 26)``: a_c, r, n, u, v, R_sh (row-major), p_sh, W' per target."""
-    kinds, data = pack_obstacles(obstacles)
+    N = geo.shape[0]
+    k1, d1 = pack_obstacles(obstacles)
+    kinds = np.ascontiguousarray(np.broadcast_to(k1, (N, k1.shape[0])))
+    data = np.ascontiguousarray(np.broadcast_to(d1, (N, *d1.shape)))
+    return _roots_of(kinds, data, geo, ok_rows, radii, margin, grid, tol)
+
+
+def obstacle_roots_per_row(
+    obstacles: Any,
+    geo: Array,
+    ok_rows: Any,
+    radii: tuple[float, float, float],
+    margin: float,
+    *,
+    grid: int = 16,
+    tol: float = 1e-11,
+) -> list[tuple[Array, Any]]:
+    """As :func:`obstacle_roots`, with each target's own obstacles (``obstacles[i]`` is a
+    sequence for row i); one ``(roots, start)`` per obstacle slot (rows with fewer obstacles
+    have no roots and a clear start in the slots they lack)."""
+    N = geo.shape[0]
+    width = max([0] + [len(o) for o in obstacles])
+    kinds = np.full((N, width), -1, np.int64)
+    data = np.zeros((N, width, 17))
+    for i, obs in enumerate(obstacles):
+        if len(obs):
+            k, d = pack_obstacles(obs)
+            kinds[i, : len(obs)] = k
+            data[i, : len(obs)] = d
+    return _roots_of(kinds, data, geo, ok_rows, radii, margin, grid, tol)
+
+
+def _roots_of(
+    kinds: Any,
+    data: Array,
+    geo: Array,
+    ok_rows: Any,
+    radii: tuple[float, float, float],
+    margin: float,
+    grid: int,
+    tol: float,
+) -> list[tuple[Array, Any]]:
     N = geo.shape[0]
     kern = _obstacles_par if N >= PARALLEL_MIN_ROWS else _obstacles_ser
     roots, start = kern(
@@ -918,7 +967,7 @@ def obstacle_roots(
         tol,
     )
     out = []
-    for o in range(len(obstacles)):
+    for o in range(kinds.shape[1]):
         r = roots[:, o]
         used = int(np.max(np.sum(~np.isnan(r), axis=1))) if N else 0
         out.append((r[:, : max(used, 1)].copy(), start[:, o].copy()))

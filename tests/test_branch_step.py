@@ -1,0 +1,48 @@
+"""solve_branch: one branch per target, and per-target obstacle scenes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import core.ik as ik
+from core.fk import fk, link_frames
+from core.ik import solve_branch
+from core.ik_types import Targets
+from core.intervals import member
+from core.obstacles import Capsule, Sphere
+from core.presets import mrobot9
+
+D = np.pi / 180
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_row_obstacles_equal_one_scene_per_row(compiled, monkeypatch):
+    """Per-row obstacles give each row the arcs it gets when solved alone with its scene."""
+    monkeypatch.setattr(ik, "COMPILED", compiled)
+    chain = mrobot9()
+    rng = np.random.default_rng(4)
+    q = rng.uniform(chain.limits[:, 0], chain.limits[:, 1], (12, 9))
+    q[:, 7] = np.clip(q[:, 7], -70 * D, 70 * D)
+    F = link_frames(chain, q)
+    t = Targets.from_poses(fk(chain, q))
+    g = ik.arm_geometry(chain)
+    alpha = ik.alpha_of(g, q[:, 0], q[:, 1], q[:, 2:])[0]
+    branch = np.sign(np.sin(q[:, [3, 5, 7]])).astype(int)
+    scenes = [
+        [Sphere(F[i, 5, :3, 3] + rng.normal(0, 0.05, 3), 0.04, "a")]
+        + ([Capsule(F[i, 7, :3, 3], F[i, 7, :3, 3] + 0.1, 0.02, "b")] if i % 2 else [])
+        for i in range(12)
+    ]
+    both = solve_branch(chain, t, trunk=q[:, 0], shoulder=q[:, 1], alpha=alpha, branch=branch,
+                        row_obstacles=scenes)
+    probe = np.linspace(-np.pi, np.pi, 721)[None]
+    for i in range(12):
+        one = solve_branch(chain, t.rows(np.array([i])), trunk=q[i, 0], shoulder=q[i, 1],
+                           alpha=alpha[i], branch=branch[i], obstacles=scenes[i])
+        a = member(both.feasible.lo[i:i + 1], both.feasible.hi[i:i + 1], probe)
+        b = member(one.feasible.lo, one.feasible.hi, probe)
+        assert np.array_equal(a, b)
+        assert both.feasible_here[i] == one.feasible_here[0]
+        assert np.allclose(both.joints[i], one.joints[0])
+    assert np.nanmax(both.position_error) < 1e-12
