@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-__all__ = ["FULL", "complement", "contains", "distance_inside", "merge", "nearest_inside", "width"]
+__all__ = ["FULL", "member", "merge", "partition", "runs", "union"]
 
 TWO_PI = 2.0 * math.pi
 FULL = (-math.pi, math.pi)
@@ -50,74 +50,6 @@ def merge(arcs: Sequence[tuple[float, float]], *, gap: float = 1e-12) -> list[tu
     if out[-1][1] - out[-1][0] >= TWO_PI - gap:
         return [FULL]
     return [(lo, hi) for lo, hi in out]
-
-
-def complement(arcs: Sequence[tuple[float, float]]) -> list[tuple[float, float]]:
-    """The arcs of the circle not covered by ``arcs`` (which must be merged)."""
-    if not arcs:
-        return [FULL]
-    if arcs[0] == FULL or arcs[0][1] - arcs[0][0] >= TWO_PI:
-        return []
-    out = []
-    for i, (_, hi) in enumerate(arcs):
-        nxt = arcs[(i + 1) % len(arcs)][0]
-        if i + 1 == len(arcs):
-            nxt += TWO_PI
-        if nxt > hi:
-            out.append((hi, nxt))
-    return merge(out)
-
-
-def width(arc: tuple[float, float]) -> float:
-    """Angular width of an arc [rad]."""
-    return arc[1] - arc[0]
-
-
-def contains(arcs: Sequence[tuple[float, float]], a: float, *, tol: float = 0.0) -> bool:
-    """Whether angle ``a`` lies in one of the arcs (within ``tol``)."""
-    for lo, hi in arcs:
-        if hi - lo >= TWO_PI:
-            return True
-        off = (a - lo) % TWO_PI
-        if off <= hi - lo + tol or off >= TWO_PI - tol:
-            return True
-    return False
-
-
-def distance_inside(arcs: Sequence[tuple[float, float]], a: float) -> float:
-    """Distance [rad] from ``a`` to the nearest edge of the arc containing it (0 if outside;
-    pi for the full circle)."""
-    for lo, hi in arcs:
-        if hi - lo >= TWO_PI:
-            return math.pi
-        off = (a - lo) % TWO_PI
-        if off <= hi - lo:
-            return min(off, hi - lo - off)
-    return 0.0
-
-
-def nearest_inside(arcs: Sequence[tuple[float, float]], a: float, *, inset: float = 1e-7) -> float:
-    """The angle in ``arcs`` nearest to ``a``, at least ``inset`` [rad] inside an edge (or at
-    the middle of arcs narrower than ``2 inset``); ``a`` itself if it is inside already.
-
-    Raises:
-        ValueError: if ``arcs`` is empty.
-    """
-    if not arcs:
-        raise ValueError("no arcs")
-    best, best_d = a, math.inf
-    for lo, hi in arcs:
-        if hi - lo >= TWO_PI:
-            return _norm(a)
-        e = min(inset, (hi - lo) / 2.0)
-        off = (a - lo) % TWO_PI
-        if e <= off <= hi - lo - e:
-            return _norm(a)
-        for edge in (lo + e, hi - e):
-            d = abs(_norm(a - edge))
-            if d < best_d:
-                best, best_d = edge, d
-    return _norm(best)
 
 
 # -- batched arcs ------------------------------------------------------------------------
@@ -236,9 +168,3 @@ def union(lo: _A, hi: _A) -> tuple[_A, _A, _A]:
     state = _np.concatenate([_np.zeros((N, 1)), cov], axis=1) > 0.5
     width = _np.maximum(end - start, 0.0)
     return runs(start, width, state)
-
-
-def rows_to_lists(lo: _A, hi: _A, count: _A) -> list[list[tuple[float, float]]]:
-    """Batched arcs as one Python list of ``(lo, hi)`` per row."""
-    L, H = lo.tolist(), hi.tolist()
-    return [list(zip(L[i][:c], H[i][:c], strict=True)) for i, c in enumerate(count.tolist())]

@@ -8,7 +8,7 @@ are not from the paper and only feed the dynamics.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -200,8 +200,3 @@ def preset(name: str) -> Chain:
             f"unknown robot '{name}'; available: {sorted(PRESETS)}", field="robot", value=name
         ) from None
     return factory()
-
-
-def limits_from_degrees(values: Sequence[tuple[float, float]]) -> Array:
-    """Convert ``[(lo, hi), ...]`` in degrees to an ``(n, 2)`` array in radians."""
-    return np.deg2rad(np.asarray(values, dtype=np.float64))

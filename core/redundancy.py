@@ -14,7 +14,6 @@ the candidates.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -435,8 +434,3 @@ def sphere_elbow_sector(
     inside = c.r**2 + w2 < r_eff**2
     delta = np.where(tiny, np.where(inside, np.pi, 0.0), delta)
     return kappa, delta
-
-
-def sectors_for(obstacles: Sequence[Obstacle]) -> list[str]:
-    """Source tags ``obstacle:<id>`` of obstacles, in order."""
-    return [f"obstacle:{o.id}" for o in obstacles]
