@@ -34,13 +34,21 @@ def test_row_obstacles_equal_one_scene_per_row(compiled, monkeypatch):
         + ([Capsule(F[i, 7, :3, 3], F[i, 7, :3, 3] + 0.1, 0.02, "b")] if i % 2 else [])
         for i in range(12)
     ]
-    both = solve_branch(chain, t, trunk=q[:, 0], shoulder=q[:, 1], alpha=alpha, branch=branch,
-                        row_obstacles=scenes)
+    both = solve_branch(
+        chain, t, trunk=q[:, 0], shoulder=q[:, 1], alpha=alpha, branch=branch, row_obstacles=scenes
+    )
     probe = np.linspace(-np.pi, np.pi, 721)[None]
     for i in range(12):
-        one = solve_branch(chain, t.rows(np.array([i])), trunk=q[i, 0], shoulder=q[i, 1],
-                           alpha=alpha[i], branch=branch[i], obstacles=scenes[i])
-        a = member(both.feasible.lo[i:i + 1], both.feasible.hi[i:i + 1], probe)
+        one = solve_branch(
+            chain,
+            t.rows(np.array([i])),
+            trunk=q[i, 0],
+            shoulder=q[i, 1],
+            alpha=alpha[i],
+            branch=branch[i],
+            obstacles=scenes[i],
+        )
+        a = member(both.feasible.lo[i : i + 1], both.feasible.hi[i : i + 1], probe)
         b = member(one.feasible.lo, one.feasible.hi, probe)
         assert np.array_equal(a, b)
         assert both.feasible_here[i] == one.feasible_here[0]
