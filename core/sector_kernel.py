@@ -143,6 +143,21 @@ def _candidates(C: Any, lim: Any, five: bool, obs_roots: Any, buf: Any) -> int:
 
 
 @_njit()
+def _partition(C: Any, lim: Any, five: bool, obs_roots: Any, buf: Any, widths: Any) -> int:
+    """Sorted candidate boundaries into ``buf`` and the widths of the arcs between them
+    (cyclically) into ``widths``; returns the number of arcs (one full arc without any)."""
+    m = _candidates(C, lim, five, obs_roots, buf)
+    if m == 0:
+        buf[0] = -math.pi
+        widths[0] = TWO_PI
+        return 1
+    for k in range(m):
+        nxt = buf[k + 1] if k + 1 < m else buf[0] + TWO_PI
+        widths[k] = nxt - buf[k]
+    return m
+
+
+@_njit()
 def _blocked(obs_roots: Any, obs_start: Any, alpha: float) -> bool:
     a = _wrap_start(alpha)
     for o in range(obs_roots.shape[0]):
@@ -344,15 +359,7 @@ def _branch_kernel(
             if not _inside(_wrap(t6), lim[3, 0], lim[3, 1]):
                 continue
             C = coef[i, e]
-            m = _candidates(C, lim, five[i], obs_roots[i], buf)
-            if m == 0:
-                buf[0] = -math.pi
-                widths[0] = TWO_PI
-                m = 1
-            else:
-                for k in range(m):
-                    nxt = buf[k + 1] if k + 1 < m else buf[0] + TWO_PI
-                    widths[k] = nxt - buf[k]
+            m = _partition(C, lim, five[i], obs_roots[i], buf, widths)
             for k in range(m):
                 for bb in range(8):
                     state[bb, k] = False
@@ -456,15 +463,7 @@ def _forbidden_kernel(
         sh, el, wr = _SIGNS[b, 0], _SIGNS[b, 1], _SIGNS[b, 2]
         e = 0 if el > 0 else 1
         C = coef[i, e]
-        m = _candidates(C, lim, five[i], obs_roots[i], buf)
-        if m == 0:
-            buf[0] = -math.pi
-            widths[0] = TWO_PI
-            m = 1
-        else:
-            for k in range(m):
-                nxt = buf[k + 1] if k + 1 < m else buf[0] + TWO_PI
-                widths[k] = nxt - buf[k]
+        m = _partition(C, lim, five[i], obs_roots[i], buf, widths)
         for k in range(m):
             for s in range(14):
                 state[s, k] = False
