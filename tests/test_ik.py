@@ -6,34 +6,15 @@ import numpy as np
 import pytest
 
 from core.arm import alpha_of, arm_geometry, circle, shoulder_frame, solve_arm
-from core.chain import Chain
 from core.errors import InputError
 from core.fk import fk
 from core.ik import solve, solve_batch
 from core.ik_types import ALL_BRANCHES, IKStatus, Targets
 from core.presets import ArmLengths, justin9, mrobot7, mrobot9
 from core.se3 import wrap
+from tests.robots import wide9
 
 D = np.pi / 180
-WIDE = {
-    name: (-180.0, 180.0)
-    for name in [
-        "trunk",
-        "shoulder",
-        "shoulder_roll",
-        "shoulder_pitch",
-        "upper_arm_roll",
-        "elbow",
-        "forearm_roll",
-        "wrist_pitch",
-        "hand_roll",
-    ]
-}
-
-
-def wide9() -> Chain:
-    """mrobot9 with every joint free over (-pi, pi): every branch exists."""
-    return mrobot9(limits_deg=WIDE)
 
 
 def _sign_branch(q: np.ndarray) -> tuple[int, int, int]:
@@ -308,7 +289,7 @@ def test_unreachable_and_edge_cases_are_statuses():
     r = solve(chain, near, trunk=0.0, shoulder=0.0)[0]
     assert r.status is IKStatus.UNREACHABLE and "too close" in r.message
     # Lu = Lf: wrist exactly at the shoulder
-    human = mrobot9(ArmLengths(lu=0.3, lf=0.3, lh=0.1), limits_deg=WIDE)
+    human = wide9(ArmLengths(lu=0.3, lf=0.3, lh=0.1))
     at = Targets.from_poses(
         np.array([[[1, 0, 0, 0], [0, 1, 0, 0.225 + 0.1], [0, 0, 1, 0.4], [0, 0, 0, 1.0]]])
     )

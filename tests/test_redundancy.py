@@ -15,6 +15,7 @@ from core.obstacles import Box, Capsule, Sphere
 from core.presets import mrobot9
 from core.redundancy import sphere_elbow_sector, wrist_sector
 from core.se3 import rot_z, wrap
+from tests.robots import wide9
 
 D = np.pi / 180
 K = 2000
@@ -116,22 +117,7 @@ def _arm_clearance(chain, J, obstacle, r_u, r_e, r_f):
 @pytest.mark.parametrize("kind", ["sphere", "capsule", "box"])
 def test_obstacle_sectors_vs_bruteforce(kind):
     """Obstacle sectors (certified root finding) equal dense sampling of the arm capsules."""
-    chain = mrobot9(
-        limits_deg={
-            n: (-180, 180)
-            for n in [
-                "trunk",
-                "shoulder",
-                "shoulder_roll",
-                "shoulder_pitch",
-                "upper_arm_roll",
-                "elbow",
-                "forearm_roll",
-                "wrist_pitch",
-                "hand_roll",
-            ]
-        }
-    )
+    chain = wide9()
     rng = np.random.default_rng({"sphere": 1, "capsule": 2, "box": 3}[kind])
     alphas = np.linspace(-np.pi, np.pi, 720, endpoint=False)
     g = arm_geometry(chain)
@@ -179,22 +165,7 @@ def test_obstacle_sectors_vs_bruteforce(kind):
 
 def test_wrist_sector_exact_formula():
     """The exact wrist-bend sector (spec 7.1) matches the bend of direct IK samples."""
-    chain = mrobot9(
-        limits_deg={
-            n: (-180, 180)
-            for n in [
-                "trunk",
-                "shoulder",
-                "shoulder_roll",
-                "shoulder_pitch",
-                "upper_arm_roll",
-                "elbow",
-                "forearm_roll",
-                "wrist_pitch",
-                "hand_roll",
-            ]
-        }
-    )
+    chain = wide9()
     g = arm_geometry(chain)
     rng = np.random.default_rng(4)
     alphas = np.linspace(-np.pi, np.pi, 2000, endpoint=False)
