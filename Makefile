@@ -28,8 +28,12 @@ lint: $(VENV)/.dev
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy core api_schemas service jobs
 
-## test: install the dev extra, start Redis if none answers, lint, then the whole test suite
-test: lint
+viewer/node_modules/.package-lock.json: viewer/package-lock.json
+	cd viewer && npm ci --no-audit --no-fund
+
+## test: install the dev extra and the viewer's test tools, start Redis if none answers,
+## lint, then the whole test suite (the browser test skips, saying why, without Chromium)
+test: lint viewer/node_modules/.package-lock.json
 	@redis-cli -h 127.0.0.1 -p 6379 ping >/dev/null 2>&1 || \
 	  redis-server --daemonize yes --port 6379 --bind 127.0.0.1 --save '' --appendonly no
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)

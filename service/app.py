@@ -11,13 +11,16 @@ from fastapi import APIRouter, Depends, FastAPI
 from api_schemas.common import package_version
 from api_schemas.fk import FKRequest
 from api_schemas.ik import IKRequest
+from api_schemas.jobs import JobRequest
+from jobs.consumer import EmbeddedConsumer
+from jobs.manager import JobManager
 from service.catalog import RobotCatalog
 from service.deps import require_token
 from service.errors import install_error_handlers
 from service.limits import BodySizeLimit
 from service.openapi import install_openapi
-from service.readiness import default_checks
-from service.routers import fk, health, ik, robots
+from service.readiness import default_checks, queue_reachable
+from service.routers import fk, health, ik, jobs, reports, robots, trajectories, viewer
 from service.settings import Settings
 
 __all__ = ["create_app"]
@@ -32,15 +35,23 @@ is set, every /v1 route needs `Authorization: Bearer <token>`.
 
 
 def start_embedded_worker(app: FastAPI, settings: Settings) -> None:
-    """Hook for the embedded job consumer of ``mrobot serve`` (arrives with the jobs issue).
+    """Start the embedded job consumer of ``mrobot serve``: a child process with
+    ``settings.job_workers`` worker processes on the queue of ``settings``.
 
     ``settings.embedded_worker`` is False under ``--no-worker``.
     """
-    app.state.worker = None
+    worker = EmbeddedConsumer(
+        settings.job_config(), workers=settings.job_workers, log_level=settings.log_level
+    )
+    worker.start()
+    app.state.worker = worker
 
 
 def stop_embedded_worker(app: FastAPI) -> None:
-    """Counterpart of :func:`start_embedded_worker`."""
+    """Stop the embedded consumer gracefully (SIGINT: running chunks finish or are requeued)."""
+    worker: EmbeddedConsumer | None = getattr(app.state, "worker", None)
+    if worker is not None:
+        worker.stop()
     app.state.worker = None
 
 
@@ -74,14 +85,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.catalog = RobotCatalog()
-    app.state.readiness_checks = default_checks()
+    app.state.jobs = JobManager(settings.job_config())
+    app.state.readiness_checks = [*default_checks(), queue_reachable(app.state.jobs)]
     install_error_handlers(app)
+    jobs.install_job_error_handlers(app)
     app.include_router(health.router)
+    app.include_router(viewer.router)
     v1 = APIRouter(prefix="/v1", dependencies=[Depends(require_token)])
     v1.include_router(robots.router)
     v1.include_router(fk.router)
     v1.include_router(ik.router)
+    v1.include_router(trajectories.router)
+    v1.include_router(jobs.router)
+    v1.include_router(reports.router)
     app.include_router(v1)
     app.add_middleware(BodySizeLimit, max_body_bytes=settings.max_body_bytes)
-    install_openapi(app, [FKRequest, IKRequest])
+    install_openapi(app, [FKRequest, IKRequest, JobRequest])
     return app

@@ -1,4 +1,4 @@
-"""The ``mrobot`` command: ``serve``, and server-less ``fk``, ``ik`` and ``robots``."""
+"""The ``mrobot`` command: ``serve``, ``worker``, and server-less ``fk``, ``ik`` and ``robots``."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import sys
 from collections.abc import Sequence
 from typing import BinaryIO
 
+from service.experiment_cli import add_experiment_command
 from service.settings import ENV_HELP, Settings
 
 __all__ = ["main"]
@@ -18,22 +19,47 @@ _EXIT_INPUT = 2
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
+    from jobs.consumer import EmbeddedConsumer
+
     if args.workers is not None:
         os.environ["MROBOT_WORKERS"] = str(args.workers)
+    if args.job_workers is not None:
+        os.environ["MROBOT_JOB_WORKERS"] = str(args.job_workers)
     if args.no_worker:
         os.environ["MROBOT_EMBEDDED_WORKER"] = "false"
     settings = Settings()
-    uvicorn.run(
-        "service.app:create_app",
-        factory=True,
-        host=args.host,
-        port=args.port,
-        workers=settings.workers,
-        loop="uvloop",
-        http="httptools",
-        log_level=settings.log_level,
-        access_log=args.access_log,
-    )
+    consumer = None
+    if settings.embedded_worker and settings.workers > 1:
+        # one consumer for every uvicorn process, started here rather than in each lifespan
+        consumer = EmbeddedConsumer(
+            settings.job_config(), workers=settings.job_workers, log_level=settings.log_level
+        )
+        consumer.start()
+        os.environ["MROBOT_EMBEDDED_WORKER"] = "false"
+    try:
+        uvicorn.run(
+            "service.app:create_app",
+            factory=True,
+            host=args.host,
+            port=args.port,
+            workers=settings.workers,
+            loop="uvloop",
+            http="httptools",
+            log_level=settings.log_level,
+            access_log=args.access_log,
+        )
+    finally:
+        if consumer is not None:
+            consumer.stop()
+    return 0
+
+
+def _worker(args: argparse.Namespace) -> int:
+    from jobs.consumer import configure_logging, run_consumer
+
+    settings = Settings()
+    configure_logging(settings.log_level)
+    run_consumer(settings.job_config(), workers=args.workers or settings.job_workers)
     return 0
 
 
@@ -109,13 +135,41 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
     serve.add_argument("--port", type=int, default=8000, help="TCP port (default 8000)")
     serve.add_argument(
-        "--workers", type=int, default=None, help="worker processes (default MROBOT_WORKERS or 1)"
+        "--workers",
+        type=int,
+        default=None,
+        help="uvicorn (HTTP) worker processes (default MROBOT_WORKERS or 1)",
+    )
+    serve.add_argument(
+        "--job-workers",
+        type=int,
+        default=None,
+        help="job worker processes of the embedded consumer (default MROBOT_JOB_WORKERS or "
+        "the CPU count)",
     )
     serve.add_argument(
         "--no-worker", action="store_true", help="do not run the embedded job consumer (API only)"
     )
     serve.add_argument("--access-log", action="store_true", help="log every request")
     serve.set_defaults(func=_serve)
+    worker = sub.add_parser(
+        "worker",
+        help="run a job queue consumer only (scale-out)",
+        description="Run a huey consumer with N worker processes on the queue of "
+        "MROBOT_QUEUE_URL (Redis) or the SQLite file in MROBOT_DATA_DIR, and the reaper that "
+        "requeues the work of dead workers. SIGINT: running chunks finish (at most "
+        "MROBOT_JOB_SHUTDOWN_TIMEOUT_S), then exit; SIGTERM: running chunks are requeued at "
+        "once; SIGKILL: a reaper requeues them after MROBOT_JOB_STALE_S.",
+        epilog=ENV_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    worker.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="worker processes (default MROBOT_JOB_WORKERS or the CPU count)",
+    )
+    worker.set_defaults(func=_worker)
     for name, what in (("fk", "POST /v1/fk"), ("ik", "POST /v1/ik")):
         cmd = sub.add_parser(
             name,
@@ -136,6 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
         cmd.set_defaults(func=_compute)
     robots = sub.add_parser("robots", help="list the preset robots (name, dof, description)")
     robots.set_defaults(func=_robots)
+    add_experiment_command(sub)
     return parser
 
 

@@ -1,4 +1,4 @@
-"""Readiness checks run by ``GET /readyz``; the jobs issue appends the queue backend's."""
+"""Readiness checks run by ``GET /readyz``: the data dir, and the job queue backend."""
 
 from __future__ import annotations
 
@@ -6,10 +6,11 @@ import os
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 from service.settings import Settings
 
-__all__ = ["Check", "ReadinessCheck", "data_dir_writable", "default_checks"]
+__all__ = ["Check", "ReadinessCheck", "data_dir_writable", "default_checks", "queue_reachable"]
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,25 @@ def data_dir_writable(settings: Settings) -> Check:
     return Check("data_dir", True, str(path))
 
 
+class QueueProbe(Protocol):
+    """Something that can tell whether the job queue answers."""
+
+    def queue_check(self) -> tuple[bool, str]:
+        """``(ok, detail)``."""
+        ...
+
+
+def queue_reachable(probe: QueueProbe) -> ReadinessCheck:
+    """A check that the job queue backend (Redis, or the SQLite file) answers."""
+
+    def check(settings: Settings) -> Check:
+        ok, detail = probe.queue_check()
+        return Check("queue", ok, detail)
+
+    return check
+
+
 def default_checks() -> list[ReadinessCheck]:
-    """The checks of this release: the data dir (the queue check arrives with the jobs)."""
+    """The checks that need nothing but the settings: the data dir (``create_app`` adds the
+    queue's)."""
     return [data_dir_writable]

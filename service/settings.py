@@ -3,12 +3,21 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+if TYPE_CHECKING:
+    from jobs.config import JobConfig
+
 __all__ = ["ENV_HELP", "Settings"]
+
+
+def _cpu_count() -> int:
+    from jobs.config import default_workers
+
+    return default_workers()
 
 
 class Settings(BaseSettings):
@@ -35,6 +44,49 @@ class Settings(BaseSettings):
     embedded_worker: bool = Field(
         default=True, description="run the job queue consumer inside 'mrobot serve'"
     )
+    job_workers: int = Field(
+        default_factory=_cpu_count,
+        ge=1,
+        le=256,
+        description="job worker processes of a consumer (default: the CPU count)",
+    )
+    max_job_experiments: int = Field(
+        default=100_000, ge=1, description="most runs per job (413 above)"
+    )
+    max_active_jobs: int = Field(
+        default=16, ge=1, description="most jobs queued or running at once (413 above)"
+    )
+    job_chunk_size: int = Field(
+        default=25, ge=1, le=100_000, description="runs per chunk task (raised past 256 chunks)"
+    )
+    job_heartbeat_s: float = Field(
+        default=2.0, gt=0, le=600, description="heartbeat of running chunks and reaper period [s]"
+    )
+    job_stale_s: float = Field(
+        default=30.0, gt=0, description="a heartbeat unchanged this long means a dead worker [s]"
+    )
+    job_max_attempts: int = Field(
+        default=3, ge=1, le=100, description="a chunk whose worker died this often fails the job"
+    )
+    job_shutdown_timeout_s: float = Field(
+        default=60.0, ge=0, description="on SIGINT, how long running chunks may finish [s]"
+    )
+
+    def job_config(self) -> JobConfig:
+        """The configuration of the job queue, workers and store."""
+        from jobs.config import JobConfig
+
+        return JobConfig(
+            data_dir=self.data_dir,
+            queue_url=self.queue_url or None,
+            chunk_size=self.job_chunk_size,
+            heartbeat_s=self.job_heartbeat_s,
+            stale_s=self.job_stale_s,
+            max_attempts=self.job_max_attempts,
+            max_experiments=self.max_job_experiments,
+            max_active_jobs=self.max_active_jobs,
+            shutdown_timeout_s=self.job_shutdown_timeout_s,
+        )
 
 
 ENV_HELP = """\
@@ -47,4 +99,13 @@ environment (pydantic-settings, prefix MROBOT_):
   MROBOT_LOG_LEVEL       critical|error|warning|info|debug|trace (default info)
   MROBOT_WORKERS         uvicorn worker processes (default 1; --workers overrides)
   MROBOT_EMBEDDED_WORKER run the job consumer inside 'serve' (default true; --no-worker = false)
+  MROBOT_JOB_WORKERS     job worker processes per consumer (default: CPU count; --job-workers
+                         for 'serve', --workers for 'worker')
+  MROBOT_MAX_JOB_EXPERIMENTS  most runs per job (default 100000; 413 above)
+  MROBOT_MAX_ACTIVE_JOBS jobs queued or running at once (default 16; 413 above)
+  MROBOT_JOB_CHUNK_SIZE  runs per chunk task (default 25)
+  MROBOT_JOB_HEARTBEAT_S heartbeat of running chunks and reaper period (default 2 s)
+  MROBOT_JOB_STALE_S     unchanged heartbeat that marks a dead worker (default 30 s)
+  MROBOT_JOB_MAX_ATTEMPTS  worker deaths before a chunk fails its job (default 3)
+  MROBOT_JOB_SHUTDOWN_TIMEOUT_S  SIGINT: time for running chunks to finish (default 60 s)
 """

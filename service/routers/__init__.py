@@ -1,5 +1,5 @@
 """One APIRouter per route family."""
 
-from service.routers import fk, health, ik, robots
+from service.routers import fk, health, ik, jobs, robots
 
-__all__ = ["fk", "health", "ik", "robots"]
+__all__ = ["fk", "health", "ik", "jobs", "robots"]

@@ -1,0 +1,47 @@
+# syntax=docker/dockerfile:1
+# mrobot: one image, two commands.
+#   API (default):  docker run -p 8000:8000 -v mrobot-data:/data mrobot
+#                   (= mrobot serve --host 0.0.0.0: the API plus an embedded job consumer)
+#   worker:         docker run -v mrobot-data:/data -e MROBOT_QUEUE_URL=redis://... mrobot worker
+# Both stop on SIGINT (STOPSIGNAL): running job chunks finish, or are requeued after
+# MROBOT_JOB_SHUTDOWN_TIMEOUT_S; give `docker stop -t` / stop_grace_period at least that.
+# The root file system can be read-only: state lives in the /data volume, temporary files
+# in /tmp (mount a tmpfs there).
+
+FROM python:3.11.11-slim-bookworm AS build
+ENV PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PYTHONDONTWRITEBYTECODE=1
+WORKDIR /src
+RUN python -m venv /opt/mrobot
+COPY requirements.lock ./
+RUN /opt/mrobot/bin/pip install --no-cache-dir --only-binary=:all: -r requirements.lock
+COPY pyproject.toml README.md ./
+COPY core ./core
+COPY api_schemas ./api_schemas
+COPY service ./service
+COPY jobs ./jobs
+RUN /opt/mrobot/bin/pip install --no-cache-dir --no-deps --no-build-isolation . \
+    && /opt/mrobot/bin/python -m compileall -q /opt/mrobot/lib
+
+FROM python:3.11.11-slim-bookworm
+ENV PATH=/opt/mrobot/bin:$PATH \
+    PYTHONUNBUFFERED=1 \
+    PYTHONDONTWRITEBYTECODE=1 \
+    MROBOT_DATA_DIR=/data \
+    TMPDIR=/tmp \
+    NUMBA_CACHE_DIR=/tmp/numba
+RUN groupadd --system --gid 10001 mrobot \
+    && useradd --system --uid 10001 --gid 10001 --home-dir /data --no-create-home mrobot \
+    && mkdir -p /data \
+    && chown 10001:10001 /data
+COPY --from=build /opt/mrobot /opt/mrobot
+USER 10001:10001
+WORKDIR /data
+VOLUME ["/data"]
+EXPOSE 8000
+STOPSIGNAL SIGINT
+HEALTHCHECK --interval=10s --timeout=5s --start-period=30s --retries=3 \
+    CMD ["python", "-c", "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/healthz', timeout=4).status != 200)"]
+ENTRYPOINT ["mrobot"]
+CMD ["serve", "--host", "0.0.0.0", "--port", "8000"]

@@ -1,0 +1,222 @@
+"""``/v1/jobs``: the experiment batch request, its conversion to core types, and the
+status, list and results responses."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Literal
+
+from pydantic import BaseModel, Field
+
+from api_schemas.common import WireModel, validate_model
+from api_schemas.errors import FieldError, LimitError
+from api_schemas.robots import RobotDefinition, RobotRef, chain_from_definition
+from core.chain import Chain
+from core.errors import InputError
+
+if TYPE_CHECKING:
+    from core.attractor import AttractorParams
+    from core.experiments import ScenarioSpec
+
+__all__ = [
+    "BAG_FORMATS",
+    "MAX_SEED",
+    "BagFormat",
+    "ExportOptions",
+    "JobList",
+    "JobProgress",
+    "JobRequest",
+    "JobResults",
+    "JobRun",
+    "JobStatusOut",
+    "JobSubmission",
+    "parse_job_request",
+    "robot_chain",
+]
+
+BagFormat = Literal["mcap", "sqlite3", "rosbag1"]
+BAG_FORMATS: tuple[str, ...] = ("mcap", "sqlite3", "rosbag1")
+MAX_SEED = 2**63 - 1
+"""Largest seed (``np.random.SeedSequence`` takes any non-negative integer)."""
+
+JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+
+
+class ExportOptions(WireModel):
+    """How the batch's trajectories are exported."""
+
+    format: BagFormat = Field(
+        default="mcap",
+        description="mcap: ROS 2 MCAP (one .mcap file); sqlite3: ROS 2 sqlite3 bag folder as a "
+        ".zip; rosbag1: a ROS 1 .bag",
+    )
+
+
+class JobRequest(WireModel):
+    """An experiment batch: N randomized reaching runs of one robot, reproducible from the seed."""
+
+    robot: RobotRef = "mrobot9"
+    experiments: int = Field(
+        strict=True, ge=1, description="number of runs N (at most MROBOT_MAX_JOB_EXPERIMENTS)"
+    )
+    seed: int = Field(
+        default=0,
+        strict=True,
+        ge=0,
+        le=MAX_SEED,
+        description="batch seed; run i uses np.random.SeedSequence(seed).spawn(N)[i]",
+    )
+    scenario: dict[str, Any] = Field(
+        default_factory=dict,
+        description="target and obstacle sampling ranges (core.experiments.ScenarioSpec fields; "
+        "omitted fields take the documented defaults)",
+    )
+    params: dict[str, Any] = Field(
+        default_factory=dict,
+        description="attractor dynamics parameters (core.attractor.AttractorParams fields, SI "
+        "units and radians; omitted fields take the defaults)",
+    )
+    export: ExportOptions = Field(default_factory=ExportOptions)
+
+
+@dataclass(frozen=True)
+class JobSubmission:
+    """A validated job request with its core inputs.
+
+    Attributes:
+        robot: the request's ``robot`` as sent (a preset name, or the inline definition as a
+            JSON-ready dict); a worker rebuilds the same chain from it with :func:`robot_chain`.
+        chain: the robot.
+        experiments: number of runs N.
+        seed: batch seed.
+        scenario: the scenario spec.
+        params: the attractor parameters.
+        export_format: bag format.
+    """
+
+    robot: str | dict[str, Any]
+    chain: Chain
+    experiments: int
+    seed: int
+    scenario: ScenarioSpec
+    params: AttractorParams
+    export_format: str
+
+
+def _input_error(field: str, exc: InputError) -> FieldError:
+    loc: tuple[str | int, ...] = (field, exc.field) if exc.field else (field,)
+    return FieldError(loc, str(exc))
+
+
+def robot_chain(robot: str | dict[str, Any], lookup: Callable[[str], Chain]) -> Chain:
+    """The chain of a request's ``robot`` value: a preset through ``lookup``, or an inline
+    definition (validated the same way as in a request)."""
+    if isinstance(robot, str):
+        return lookup(robot)
+    definition = validate_model(RobotDefinition, robot)
+    return chain_from_definition(definition)
+
+
+def parse_job_request(
+    data: Any, *, lookup: Callable[[str], Chain], max_experiments: int
+) -> JobSubmission:
+    """Validate a decoded ``POST /v1/jobs`` body.
+
+    Raises:
+        InvalidRequestError: malformed body; ``scenario`` and ``params`` problems name the field.
+        LimitError: more experiments than ``max_experiments``.
+        UnknownRobotError: an unknown preset name.
+    """
+    from core.attractor import AttractorParams
+    from core.experiments import ScenarioSpec
+
+    req = validate_model(JobRequest, data)
+    if req.experiments > max_experiments:
+        raise LimitError(
+            "experiments",
+            req.experiments,
+            max_experiments,
+            setting="MROBOT_MAX_JOB_EXPERIMENTS",
+        )
+    raw_robot = data.get("robot", "mrobot9") if isinstance(data, dict) else "mrobot9"
+    robot: str | dict[str, Any] = raw_robot if isinstance(raw_robot, dict) else str(req.robot)
+    chain = robot_chain(robot, lookup)
+    try:
+        scenario = ScenarioSpec.from_dict(req.scenario)
+    except InputError as exc:
+        raise _input_error("scenario", exc) from None
+    try:
+        params = AttractorParams.from_dict(req.params)
+    except InputError as exc:
+        raise _input_error("params", exc) from None
+    return JobSubmission(
+        robot=robot,
+        chain=chain,
+        experiments=req.experiments,
+        seed=req.seed,
+        scenario=scenario,
+        params=params,
+        export_format=req.export.format,
+    )
+
+
+class JobProgress(BaseModel):
+    """Finished runs out of the total."""
+
+    done: int = Field(description="runs finished (including those of running chunks)")
+    total: int = Field(description="runs in the job")
+
+
+class JobStatusOut(BaseModel):
+    """Status, progress and timestamps of a job (ISO 8601, UTC)."""
+
+    id: str = Field(description="job id (32 lowercase hex digits)")
+    status: JobState
+    progress: JobProgress
+    created_at: str
+    started_at: str | None = None
+    finished_at: str | None = None
+    cancel_requested: bool = Field(
+        default=False, description="DELETE was called; running chunks stop at their next run"
+    )
+    robot: str = Field(description="robot name")
+    robot_hash: str
+    seed: int
+    export: ExportOptions
+    summary: dict[str, Any] | None = Field(
+        default=None, description="when finished: success rate, class counts, medians ..."
+    )
+    error: str | None = Field(default=None, description="why the job failed")
+
+
+class JobList(BaseModel):
+    """One page of jobs, newest first."""
+
+    jobs: list[JobStatusOut]
+    next_cursor: str | None = Field(
+        default=None, description="pass as ?cursor= for the next (older) page; null at the end"
+    )
+
+
+class JobRun(BaseModel):
+    """The outcome of one run."""
+
+    index: int = Field(description="run index 0..N-1")
+    seed: int = Field(description="the run's own seed (from SeedSequence(seed).spawn(N))")
+    status: str = Field(description="trajectory status: reached, timeout, collision, ...")
+    classification: str
+    metrics: dict[str, Any] = Field(description="spec 10.2 metrics; wall-clock ones end in _wall_s")
+
+
+class JobResults(BaseModel):
+    """Per-run results of a job, ordered by index (only the finished runs until it has
+    succeeded)."""
+
+    id: str
+    status: JobState
+    complete: bool = Field(description="every run of the job is present")
+    total: int
+    runs: list[JobRun]
+    summary: dict[str, Any] | None = None
+    provenance: dict[str, Any]

@@ -1,0 +1,44 @@
+"""``GET /v1/jobs/{id}/report``: the HTML report of a finished job."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Path, Query
+from starlette.responses import HTMLResponse
+
+from jobs.store import JOB_ID_PATTERN
+from service.openapi import Message
+from service.reports import MAX_EXAMPLES, job_report
+from service.routers.jobs import JobsDep
+
+__all__ = ["router"]
+
+router = APIRouter(prefix="/jobs", tags=["jobs"])
+
+JobId = Annotated[
+    str,
+    Path(pattern=JOB_ID_PATTERN, description="job id: 32 lowercase hex digits (else a 422)"),
+]
+
+
+@router.get(
+    "/{job_id}/report",
+    summary="HTML report of a finished job",
+    response_class=HTMLResponse,
+    responses={
+        200: {"content": {"text/html": {}}, "description": "self-contained HTML (PNG plots)"},
+        404: {"model": Message, "description": "unknown job"},
+        409: {"model": Message, "description": "the job is still queued or running"},
+    },
+)
+def get_report(
+    job_id: JobId,
+    jobs: JobsDep,
+    examples: Annotated[
+        int, Query(ge=0, le=MAX_EXAMPLES, description="example trajectories to replay and plot")
+    ] = 3,
+) -> HTMLResponse:
+    """Class counts, success rates, time-to-target and clearance histograms, example tool
+    paths, the spec and the provenance (409 until the job has ended)."""
+    return HTMLResponse(job_report(jobs, job_id, examples=examples))

@@ -1,0 +1,337 @@
+"""Queue and worker tests with real components: `mrobot worker` / `mrobot serve`
+processes with huey worker processes, SQLite and a real Redis, kill -9 and restarts."""
+
+from __future__ import annotations
+
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import httpx
+import orjson
+import pytest
+
+from tests.test_jobs_helpers import (
+    FINAL,
+    alive,
+    free_port,
+    group_members,
+    job_body,
+    mcap_payloads,
+    redis_db,
+    start_server,
+    start_worker,
+    wait_for,
+    without_wall,
+)
+
+pytestmark = pytest.mark.timeout(180)
+
+
+def _get(url: str) -> dict:
+    return httpx.get(url, timeout=10).json()
+
+
+def _finished(url: str, job_id: str, timeout: float) -> dict:
+    return wait_for(
+        lambda: _get(f"{url}/v1/jobs/{job_id}"),
+        lambda s: s["status"] in FINAL,
+        timeout=timeout,
+        what=f"job {job_id} to end",
+    )
+
+
+def _results(url: str, job_id: str) -> list[dict]:
+    return _get(f"{url}/v1/jobs/{job_id}/results")["runs"]
+
+
+def _exactly_once(rows: list[dict], n: int) -> None:
+    assert [r["index"] for r in rows] == list(range(n))
+
+
+def test_sqlite_and_redis_give_identical_results(tmp_path: Path) -> None:
+    """The same spec and seed give identical per-run results and bag message payloads on
+    SQLite (embedded, chunks of 3) and on Redis (2 worker processes, chunks of 5)."""
+    body = job_body(12, seed=2024)
+    runs, bags = [], []
+    sqlite_srv, sqlite_url = start_server(
+        tmp_path / "a",
+        tmp_path,
+        port=free_port(),
+        args=("--job-workers", "2"),
+        name="sqlite",
+        MROBOT_JOB_CHUNK_SIZE="3",
+    )
+    with redis_db(7) as queue_url:
+        redis_srv, redis_url_ = start_server(
+            tmp_path / "b",
+            tmp_path,
+            port=free_port(),
+            args=("--no-worker",),
+            name="api-redis",
+            queue_url=queue_url,
+            MROBOT_JOB_CHUNK_SIZE="5",
+        )
+        worker = start_worker(
+            tmp_path / "b", tmp_path, workers=2, queue_url=queue_url, MROBOT_JOB_CHUNK_SIZE="5"
+        )
+        try:
+            for url in (sqlite_url, redis_url_):
+                r = httpx.post(f"{url}/v1/jobs", json=body, timeout=30)
+                assert r.status_code == 202, r.text
+                job_id = r.json()["id"]
+                st = _finished(url, job_id, 120)
+                assert st["status"] == "succeeded", st
+                runs.append(without_wall(_results(url, job_id)))
+                bag = tmp_path / f"{job_id}.mcap"
+                bag.write_bytes(httpx.get(f"{url}/v1/jobs/{job_id}/bag", timeout=30).content)
+                bags.append(mcap_payloads(bag))
+        finally:
+            worker.stop()
+            redis_srv.stop()
+            sqlite_srv.stop()
+    _exactly_once(runs[0], 12)
+    assert runs[0] == runs[1]
+    assert len(bags[0]) > 12 and len(bags[0]) == len(bags[1])
+    differ = [(a[0], a[1]) for a, b in zip(bags[0], bags[1], strict=True) if a != b]
+    assert differ == [], (
+        f"{len(differ)} bag messages differ, topics {sorted({t for t, _ in differ})}"
+    )
+
+
+def test_kill9_of_a_worker_mid_job(tmp_path: Path) -> None:
+    """kill -9 of the worker process running a chunk: the reaper requeues the chunk and
+    the job completes with every run exactly once."""
+    data = tmp_path / "data"
+    with redis_db(8) as queue_url:
+        api, url = start_server(
+            data, tmp_path, port=free_port(), args=("--no-worker",), queue_url=queue_url
+        )
+        worker = start_worker(
+            data, tmp_path, workers=2, queue_url=queue_url, MROBOT_JOB_CHUNK_SIZE="6"
+        )
+        try:
+            job_id = httpx.post(f"{url}/v1/jobs", json=job_body(36), timeout=30).json()["id"]
+            leases = data / "jobs" / job_id / "leases"
+            lease = wait_for(
+                lambda: {p.name: p for p in leases.glob("[0-9]*.json")},
+                bool,
+                timeout=60,
+                what="a running chunk",
+            )
+            victim = orjson.loads(next(iter(lease.values())).read_bytes())["pid"]
+            import os
+
+            os.kill(victim, signal.SIGKILL)
+            st = _finished(url, job_id, 150)
+            assert st["status"] == "succeeded", st
+            assert not alive(victim)
+            _exactly_once(_results(url, job_id), 36)
+            assert st["progress"] == {"done": 36, "total": 36}
+        finally:
+            worker.stop()
+            api.stop()
+    assert "lost its worker; requeued (attempt 2)" in worker.output()
+
+
+def test_kill9_of_the_whole_service_resumes_after_restart(tmp_path: Path) -> None:
+    """kill -9 of `mrobot serve` (API, consumer and workers) with a running and a queued
+    job: after a restart both complete, every run exactly once."""
+    data, port = tmp_path / "data", free_port()
+    args = ("--job-workers", "1")
+    srv, url = start_server(data, tmp_path, port=port, args=args, MROBOT_JOB_CHUNK_SIZE="4")
+    running = httpx.post(f"{url}/v1/jobs", json=job_body(24, seed=1), timeout=30).json()["id"]
+    queued = httpx.post(f"{url}/v1/jobs", json=job_body(8, seed=2), timeout=30).json()["id"]
+    wait_for(
+        lambda: _get(f"{url}/v1/jobs/{running}"),
+        lambda s: s["progress"]["done"] >= 4,
+        timeout=60,
+        what="progress",
+    )
+    assert _get(f"{url}/v1/jobs/{queued}")["status"] == "queued"
+    children = Path(f"/proc/{srv.pid}/task/{srv.pid}/children").read_text().split()
+    groups = [srv.pid, *(int(c) for c in children)]
+    assert len(group_members(int(children[0]))) >= 3  # consumer, worker, scheduler
+    srv.signal_group(signal.SIGKILL)
+    srv.popen.wait(10)
+    wait_for(
+        lambda: {"left": [p for g in groups for p in group_members(g)]},
+        lambda d: not d["left"],
+        timeout=10,
+        what="the consumer, its workers and scheduler to die with the server",
+    )
+    srv2, url = start_server(
+        data, tmp_path, port=port, args=args, name="serve2", MROBOT_JOB_CHUNK_SIZE="4"
+    )
+    try:
+        for job_id, n in ((running, 24), (queued, 8)):
+            st = _finished(url, job_id, 120)
+            assert st["status"] == "succeeded", st
+            _exactly_once(_results(url, job_id), n)
+    finally:
+        srv2.stop()
+        srv.stop()
+
+
+def test_cancel_running_20000_run_job(tmp_path: Path) -> None:
+    """DELETE of a running 20 000-run job: cancelled within a few seconds, keeping the runs
+    it finished (each once); no bag."""
+    srv, url = start_server(
+        tmp_path / "data", tmp_path, port=free_port(), args=("--job-workers", "2")
+    )
+    try:
+        job_id = httpx.post(f"{url}/v1/jobs", json=job_body(20_000), timeout=30).json()["id"]
+        wait_for(
+            lambda: _get(f"{url}/v1/jobs/{job_id}"),
+            lambda s: s["status"] == "running" and s["progress"]["done"] > 0,
+            timeout=60,
+            what="progress",
+        )
+        t0 = time.monotonic()
+        r = httpx.delete(f"{url}/v1/jobs/{job_id}", timeout=10)
+        assert r.status_code in (200, 202) and r.json()["cancel_requested"]
+        st = _finished(url, job_id, 10)
+        elapsed = time.monotonic() - t0
+        assert st["status"] == "cancelled" and elapsed < 5, (st, elapsed)
+        res = _get(f"{url}/v1/jobs/{job_id}/results")
+        idx = [r["index"] for r in res["runs"]]
+        assert idx == sorted(set(idx)) and 0 < len(idx) < 20_000
+        assert st["progress"]["done"] == len(idx) and not res["complete"]
+        assert httpx.get(f"{url}/v1/jobs/{job_id}/bag", timeout=10).status_code == 409
+    finally:
+        srv.stop()
+
+
+def test_sigterm_requeues_and_sigint_finishes(tmp_path: Path) -> None:
+    """SIGTERM of a consumer requeues its running chunks at once (another consumer finishes
+    them); SIGINT lets running chunks finish before the consumer exits."""
+    data = tmp_path / "data"
+    with redis_db(9) as queue_url:
+        api, url = start_server(
+            data, tmp_path, port=free_port(), args=("--no-worker",), queue_url=queue_url
+        )
+        first = start_worker(
+            data, tmp_path, workers=1, queue_url=queue_url, name="first", MROBOT_JOB_CHUNK_SIZE="10"
+        )
+        second = None
+        try:
+            job_id = httpx.post(f"{url}/v1/jobs", json=job_body(40), timeout=30).json()["id"]
+            leases = data / "jobs" / job_id / "leases"
+            wait_for(
+                lambda: {"n": len(list(leases.glob("[0-9]*.json")))},
+                lambda d: d["n"] > 0,
+                timeout=60,
+                what="a running chunk",
+            )
+            first.signal_group(signal.SIGTERM)
+            first.popen.wait(15)
+            assert not list(leases.glob("[0-9]*.json"))
+            second = start_worker(
+                data,
+                tmp_path,
+                workers=1,
+                queue_url=queue_url,
+                name="second",
+                MROBOT_JOB_CHUNK_SIZE="10",
+            )
+            wait_for(
+                lambda: {"n": len(list(leases.glob("[0-9]*.json")))},
+                lambda d: d["n"] > 0,
+                timeout=60,
+                what="a running chunk",
+            )
+            second.popen.send_signal(signal.SIGINT)
+            second.popen.wait(30)
+            done = len(_results(url, job_id))
+            assert done > 0 and done % 10 == 0
+            second = start_worker(
+                data,
+                tmp_path,
+                workers=2,
+                queue_url=queue_url,
+                name="third",
+                MROBOT_JOB_CHUNK_SIZE="10",
+            )
+            st = _finished(url, job_id, 120)
+            assert st["status"] == "succeeded"
+            _exactly_once(_results(url, job_id), 40)
+        finally:
+            first.stop()
+            if second is not None:
+                second.stop()
+            api.stop()
+    assert "interrupted; requeued" in first.output()
+
+
+def _redis_server(port: int, directory: Path) -> subprocess.Popen[bytes]:
+    proc = subprocess.Popen(
+        [
+            "redis-server",
+            "--port",
+            str(port),
+            "--bind",
+            "127.0.0.1",
+            "--dir",
+            str(directory),
+            "--appendonly",
+            "yes",
+            "--save",
+            "",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    import redis
+
+    conn = redis.Redis(host="127.0.0.1", port=port)
+    wait_for(lambda: {"up": _pings(conn)}, lambda d: d["up"], timeout=10, what="redis-server")
+    return proc
+
+
+def _pings(conn) -> bool:
+    import redis
+
+    try:
+        return bool(conn.ping())
+    except redis.exceptions.ConnectionError:
+        return False
+
+
+@pytest.mark.skipif(shutil.which("redis-server") is None, reason="needs the redis-server binary")
+def test_redis_outage_503_then_workers_reconnect(tmp_path: Path) -> None:
+    """While Redis is down /readyz and submissions answer 503; after it restarts (append-only
+    file) the queued job is still there and the workers reconnect and finish it."""
+    port, data = free_port(), tmp_path / "data"
+    (tmp_path / "redis").mkdir()
+    queue_url = f"redis://127.0.0.1:{port}/0"
+    redis_proc = _redis_server(port, tmp_path / "redis")
+    api, url = start_server(
+        data, tmp_path, port=free_port(), args=("--no-worker",), queue_url=queue_url
+    )
+    worker = None
+    try:
+        job_id = httpx.post(f"{url}/v1/jobs", json=job_body(6), timeout=30).json()["id"]
+        time.sleep(1.2)  # appendfsync everysec
+        redis_proc.kill()
+        redis_proc.wait(10)
+        worker = start_worker(data, tmp_path, workers=1, queue_url=queue_url)
+        r = httpx.get(f"{url}/readyz", timeout=10)
+        assert r.status_code == 503 and not r.json()["checks"]["queue"]["ok"]
+        r = httpx.post(f"{url}/v1/jobs", json=job_body(2), timeout=30)
+        assert r.status_code == 503 and "unavailable" in r.json()["detail"]
+        assert r.headers["retry-after"]
+        time.sleep(2)
+        assert _get(f"{url}/v1/jobs/{job_id}")["status"] == "queued"
+        redis_proc = _redis_server(port, tmp_path / "redis")
+        assert httpx.get(f"{url}/readyz", timeout=10).status_code == 200
+        st = _finished(url, job_id, 90)
+        assert st["status"] == "succeeded", (st, worker.output())
+        _exactly_once(_results(url, job_id), 6)
+    finally:
+        if worker is not None:
+            worker.stop()
+        api.stop()
+        redis_proc.kill()
+        redis_proc.wait(10)
