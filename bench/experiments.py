@@ -1,7 +1,11 @@
 """Benchmark: a seeded experiment batch on the default scenario family (spec 10).
 
-Prints the classification, the goal rates and the wall-clock split (IK, sectors,
-collision, dynamics). Runs are split over worker processes by index; the results are
+Prints the classification, the goal rates and the wall-clock split (summed over the runs):
+``ik_wall_s`` is :func:`core.ik.solve_branch` including the compiled obstacle sectors,
+``sectors_wall_s`` only the per-step choice of the obstacles near the arm,
+``dynamics_wall_s`` the heading, alpha, acceptance, contact guard and heading adaptation,
+``collision_wall_s`` the clearance metrics, ``inverse_dynamics_wall_s`` the torques.
+Runs are split over worker processes by index; the results are
 bit-identical whatever the split.
 
     .venv/bin/python bench/experiments.py --runs 1000 --workers 2 [--variant elbow]

@@ -2,8 +2,10 @@
 
 State per run: tool point x, heading u (unit 3-vector), path speed v and the redundancy
 angle alpha; trunk and shoulder are held at their start values for the whole trial (the
-"fixed per trial" choice of spec 9.6). Joint angles are not integrated: every step solves
-the closed-form IK on the run's branch, so the task pose never drifts.
+"fixed per trial" choice of spec 9.6; ``trunk_policy`` = 1 lets the trunk follow
+``atan2(W_y, W_x)`` of the target wrist instead, measured worse on the default family).
+Joint angles are not integrated: every step solves the closed-form IK on the run's
+branch, so the task pose never drifts.
 
 One explicit Euler step (spec 9.5), for all active runs at once:
 
@@ -16,8 +18,10 @@ One explicit Euler step (spec 9.5), for all active runs at once:
    "continuity with prev" form of parallel transport);
 4. the feasible alpha arcs at ``x_new``: :func:`core.ik.solve_branch` (joint limits inset by
    ``limit_margin``, the wrist bend, and ``singular_margin`` away from th4 = 0 and th8 = 0)
-   intersected with the arcs where the upper arm, elbow and forearm clear every obstacle by
-   ``arm_margin`` (grid of ``sector_grid`` alphas plus bisection; per-run obstacles);
+   merged in the same call with the arcs where the upper arm, elbow and forearm clear every
+   obstacle and the trunk links by ``arm_margin`` (each run passes its own obstacles, their
+   radii inflated by ``arm_margin``, as ``row_obstacles``; the sector boundaries come from
+   the compiled, certified root finder of :mod:`core.sector_kernel`);
 5. alpha dynamics (9.3 recommended): merged forbidden sectors (the complement of the arcs)
    with edge repellers, the preference attractor and the rate limit; if no alpha is
    feasible, alpha is held and the event counted;
@@ -25,8 +29,13 @@ One explicit Euler step (spec 9.5), for all active runs at once:
    accepted only if the joints are inside the true limits and no joint moves faster than
    ``max_joint_speed``. Otherwise the nearest feasible alpha is tried, then the flipped
    shoulder / wrist branches (a crossing of th4 = 0 or th8 = 0 keeps th3 / th7 continuous),
-   and if nothing passes the tool step is rejected (x, alpha and the joints are kept;
-   counted as a ``held`` step).
+   and if nothing passes the tool step is rejected: alpha alone is moved at the old x
+   (along its dynamics, then the other way round: ``escape``), else x, alpha and the
+   joints are kept (counted as a ``held`` step). A rejected tool step also adapts the
+   heading (``heading_adapt``): its component into the blocking joint limit (or into the
+   obstacle / trunk contact) is removed, so the tool slides along the limit.
+   With ``contact_guard`` a step after which an arm body or the hand penetrates an
+   obstacle or a trunk link (deeper than before) is rejected like a joint-limit violation.
 
 Velocities and accelerations come from backward differences of the joints, efforts from
 :func:`core.dynamics.inverse_dynamics` (gravity -z).
@@ -59,7 +68,7 @@ from core.errors import InputError
 from core.geometry import point_box_distance, segment_box_distance
 from core.ik import solve_branch
 from core.ik_types import Targets
-from core.intervals import member, partition, runs
+from core.intervals import member
 from core.obstacles import Box, Capsule, Obstacle, Sphere
 from core.presets import DEFAULT_WRIST_BEND
 
@@ -79,6 +88,8 @@ JUMP_SPEED = 10.0
 """Joint speed [rad/s] above which a step counts as a configuration jump (spec 10.2)."""
 NEAR_SINGULAR_SIN = 0.05
 """|sin th4| or |sin th8| below this counts as a near-singular step (spec 10.2)."""
+GUARD_EXACT = 0.02
+"""The contact guard computes the exact clearance once its lower bound is below this [m]."""
 REFERENCE_SIN = math.sin(math.radians(5.0))
 """|g - (g.n) n| below this is an alpha-reference singularity event (spec 6.4)."""
 
@@ -118,14 +129,35 @@ class AttractorParams:
         noise_q: heading noise intensity Q [rad^2/s].
         eps_tar: the target counts as reached below this distance [m].
         wrist_bend: bound th8max on |th8| [rad] (paper eq. 6).
-        arm_margin: clearance the upper arm, elbow and forearm keep from obstacles in the
-            alpha sectors [m] (added here; the grid step of the sectors is covered by it).
+        arm_margin: clearance the upper arm, elbow and forearm keep from obstacles and the
+            trunk links in the alpha sectors [m] (added: the obstacle radii given to
+            :func:`core.ik.solve_branch` are inflated by it, boxes by it on every face, since
+            its own margin ``core.ik.OBSTACLE_MARGIN`` is 0; the sectors move while alpha
+            follows).
         limit_margin: joint limits are inset by this for the alpha sectors [rad] (added: the
             sectors move while alpha follows; the true limits are enforced on every step).
         singular_margin: the alpha sectors keep |th4| and |th8| above this [rad] (added:
             near th4 = 0 or th8 = 0 the roll joints spin, spec 6.4).
         max_joint_speed: a step whose joints move faster is refined or rejected [rad/s].
-        sector_grid: alphas sampled for the obstacle sectors (then bisected).
+        trunk_policy: 1 (spec 9.6): the trunk follows ``atan2(W_y, W_x)`` of the target
+            wrist centre, clipped to its limits, at most ``trunk_rate`` fast (the IK takes
+            the trunk as an input; the shoulder stays at its start value); 0: the trunk is
+            held at its start value (default: on 300 runs, measured before
+            ``heading_adapt``, the policy lowered the feasible success from 0.70 to 0.64).
+        trunk_rate: rate limit of the trunk policy [rad/s].
+        contact_guard: 1 (added): a step after which an arm body (upper arm, elbow,
+            forearm, hand) penetrates an obstacle or a trunk link deeper than before is
+            rejected like a joint-limit violation (the fallbacks are tried, else the step
+            is held; measured on 300 runs: collisions 4.8 % -> 0 with the same clean
+            successes); 0: off.
+        escape: 1 (added): when no step passes, the self-motion fallback (tool held) also
+            tries alpha the other way round at the rate limit; 0: only along the alpha
+            dynamics.
+        heading_adapt: 1 (added): after a rejected tool step whose blocking joint is within
+            ``limit_margin`` of a limit, the heading loses its component into that limit
+            (gradient of the joint's margin in x by finite differences of the IK); 0: off.
+        adapt_push: the heading also turns this much (a fraction of a unit vector) away
+            from the limit on such a step.
         stuck_window: a run whose tool moved less than ``stuck_distance`` during this
             long is stopped as stuck [s].
         stuck_distance: see ``stuck_window`` [m].
@@ -158,7 +190,12 @@ class AttractorParams:
     limit_margin: float = math.radians(3.0)
     singular_margin: float = math.radians(10.0)
     max_joint_speed: float = 8.0
-    sector_grid: int = 36
+    trunk_policy: float = 0.0
+    trunk_rate: float = 0.5
+    contact_guard: float = 1.0
+    escape: float = 1.0
+    heading_adapt: float = 1.0
+    adapt_push: float = 0.3
     stuck_window: float = 1.5
     stuck_distance: float = 0.002
 
@@ -170,7 +207,7 @@ class AttractorParams:
         positive = (
             *("dt", "max_duration", "lam_tar", "beta2", "r_ee", "v_max", "tau_v", "tau_obs"),
             *("c_v", "dsig_e", "alphadot_max", "eps_tar", "wrist_bend", "max_joint_speed"),
-            "stuck_window",
+            *("stuck_window", "trunk_rate"),
         )
         for name in positive:
             if getattr(self, name) <= 0:
@@ -182,8 +219,6 @@ class AttractorParams:
         for name in nonneg:
             if getattr(self, name) < 0:
                 raise InputError(f"{name} must be >= 0", field=name, value=getattr(self, name))
-        if self.sector_grid < 8 or int(self.sector_grid) != self.sector_grid:
-            raise InputError("sector_grid must be an integer >= 8", field="sector_grid")
         if self.max_duration / self.dt > 1e6:
             raise InputError("max_duration / dt must be <= 1e6 steps", field="max_duration")
 
@@ -199,7 +234,7 @@ class AttractorParams:
             InputError: an unknown key or an invalid value.
         """
         names = {f.name: f for f in fields(cls)}
-        kw: dict[str, float | int] = {}
+        kw: dict[str, float] = {}
         for key, val in d.items():
             if key not in names:
                 raise InputError(
@@ -207,8 +242,8 @@ class AttractorParams:
                 )
             if isinstance(val, bool) or not isinstance(val, int | float):
                 raise InputError(f"{key} must be a number, got {val!r}", field=key, value=val)
-            kw[key] = int(val) if key == "sector_grid" else float(val)
-        return cls(**kw)  # type: ignore[arg-type]
+            kw[key] = float(val)
+        return cls(**kw)
 
 
 class TrajectoryStatus(str, Enum):
@@ -461,7 +496,21 @@ class _Sim:
         self.radii = (links[o + 2].radius, links[o + 3].radius, links[o + 4].radius)
         self.pk = _pack(obstacles)
         body = _body_capsules(chain, g, starts)
-        self.pk_arm = _pack([tuple(obs) + tuple(body[i]) for i, obs in enumerate(obstacles)])
+        # what the alpha sectors avoid: the obstacles and the trunk links, inflated by
+        # arm_margin (boxes grow by the margin on every face: a superset of the true offset)
+        arm = [
+            [_inflate(ob, p.arm_margin) for ob in tuple(obs) + tuple(body[i])]
+            for i, obs in enumerate(obstacles)
+        ]
+        self.arm_caps = [tuple(ob for ob in row if not isinstance(ob, Box)) for row in arm]
+        self.arm_boxes = [tuple(ob for ob in row if isinstance(ob, Box)) for row in arm]
+        self.pk_arm = _pack(self.arm_caps)
+        self.pk_raw = _pack([tuple(obs) + tuple(body[i]) for i, obs in enumerate(obstacles)])
+        self.r_hand = links[o + 6].radius
+        self.r_wrist = links[o + 5].radius
+        # forearm, wrist and hand are also kept off the links that touch the shoulder
+        body_all = _body_capsules(chain, g, starts, touching=True)
+        self.pk_hand = _pack([tuple(obs) + tuple(body_all[i]) for i, obs in enumerate(obstacles)])
         # start state
         self.beta = starts[:, 0].copy() if g.body else np.zeros(N)
         self.gamma = starts[:, 1].copy() if g.body else np.zeros(N)
@@ -477,6 +526,12 @@ class _Sim:
             Rmin = _rotation_between(h0, h1)
             R1 = np.where(five[:, None, None], Rmin @ R0, R1)
         self.R1 = R1
+        lim = chain.limits
+        if g.body and p.trunk_policy:
+            wt = self.target - g.lh * R1[:, :, 1]
+            self.beta_des = np.clip(np.arctan2(wt[:, 1], wt[:, 0]), lim[0, 0], lim[0, 1])
+        else:
+            self.beta_des = self.beta.copy()
         self.d0 = np.linalg.norm(self.target - x0, axis=1)
         # signs of the start branch
         qa = starts[:, o:]
@@ -517,6 +572,11 @@ class _Sim:
         self.timer = _Timer()
         self.chains: dict[tuple[int, int, int], Chain] = {}
         self.tool_last = np.zeros(N)  # time the tool last moved by stuck_distance
+        self.lever = g.l0 + g.l1 + g.l23 + g.lu + g.lf + g.lh + max(*self.radii, self.r_hand)
+        self.contact = (
+            self._contact(starts, np.arange(N)) if p.contact_guard and N else np.full(N, np.inf)
+        )
+        self.cand = self.contact.copy()
         self.anchor = x0.copy()
         self.alpha_pref = (
             self._target_preference(targets) if p.pref_from_target else (np.full(N, p.alpha_pref))
@@ -568,7 +628,8 @@ class _Sim:
                 else "the start configuration exceeds the wrist bend bound"
             )
         # target reachability on the body angles of the trial
-        c = circle(g, self.R_sh, self.p_sh, self.target, self.R1[:, :, 1])
+        R_t, p_t = shoulder_frame(g, self.beta_des, self.gamma)
+        c = circle(g, R_t, p_t, self.target, self.R1[:, :, 1])
         for i in np.flatnonzero(~c.reach).tolist():
             if self.status[i]:
                 continue
@@ -658,7 +719,14 @@ class _Sim:
         x_new, _ = self.heading(idx, k)
         d_new = np.linalg.norm(self.target[idx] - x_new, axis=1)
         Rn = _rotation_towards(self.R0[idx], self.R1[idx], self._progress(idx, d_new))
-        R_sh, p_sh = self.R_sh[idx], self.p_sh[idx]
+        beta_old = self.beta[idx]
+        beta_new = beta_old + np.clip(
+            self.beta_des[idx] - beta_old, -p.trunk_rate * p.dt, p.trunk_rate * p.dt
+        )
+        if p.trunk_policy and g.body:
+            R_sh, p_sh = shoulder_frame(g, beta_new, self.gamma[idx])
+        else:
+            R_sh, p_sh = self.R_sh[idx], self.p_sh[idx]
         c = circle(g, R_sh, p_sh, x_new, Rn[:, :, 1])
         guard = ~c.reach
         if np.any(guard):
@@ -680,16 +748,19 @@ class _Sim:
         cnt = np.zeros(B, np.int64)
         keys = [tuple(int(s) for s in r) for r in np.unique(brs, axis=0)]
         parts = []
+        row_obs = self.arm_obstacles(idx, c, R_sh, p_sh)
+        t0 = tm.add("sectors", t0)
         for key in keys:
             rows = np.flatnonzero(np.all(brs == key, axis=1))
             st = solve_branch(
                 self.chain_for(key),  # type: ignore[arg-type]
                 tg.rows(rows),
-                trunk=self.beta[idx[rows]],
+                trunk=beta_new[rows],
                 shoulder=self.gamma[idx[rows]],
                 alpha=alpha0[rows],
                 branch=np.asarray(key),
                 prev=self.q[idx[rows]],
+                row_obstacles=[row_obs[r] for r in rows.tolist()],
                 wrist_bend=max(p.wrist_bend - p.limit_margin, 1e-3),
             )
             parts.append((rows, st.feasible))
@@ -700,9 +771,6 @@ class _Sim:
             lo[rows, : a.lo.shape[1]], hi[rows, : a.lo.shape[1]] = a.lo, a.hi
             cnt[rows] = a.count
         t0 = tm.add("ik", t0)
-        # obstacle sectors and their intersection with the joint-limit arcs
-        lo, hi, cnt = self.sectors(idx, c, R_sh, p_sh, lo, hi, cnt)
-        t0 = tm.add("sectors", t0)
         # alpha dynamics (9.3, recommended form)
         none = cnt == 0
         dal = -p.lam_pref * np.sin(alpha0 - self.alpha_pref[idx])
@@ -713,15 +781,20 @@ class _Sim:
         # final IK and acceptance
         q_prev = self.q[idx]
         lim_bound = p.max_joint_speed * p.dt
-        q1 = self._ik(c, R_sh, Rn, alpha1, brs, q_prev)
-        ok = self._valid(q1, q_prev, lim_bound)
+        if g.body:
+            q_body = q_prev.copy()
+            q_body[:, 0] = beta_new
+        else:
+            q_body = q_prev
+        q1 = self._ik(c, R_sh, Rn, alpha1, brs, q_body)
+        ok = self._valid(q1, q_prev, lim_bound, idx)
         projected = np.zeros(B, bool)
         switched = np.zeros(B, bool)
         bad = np.flatnonzero(~ok & ~none)
         if bad.size:
             near = _nearest_inside(lo[bad], hi[bad], cnt[bad], alpha1[bad])
-            qn = self._ik(_sub(c, bad), R_sh[bad], Rn[bad], near, brs[bad], q_prev[bad])
-            okn = self._valid(qn, q_prev[bad], lim_bound)
+            qn = self._ik(_sub(c, bad), R_sh[bad], Rn[bad], near, brs[bad], q_body[bad])
+            okn = self._valid(qn, q_prev[bad], lim_bound, idx[bad])
             sel = bad[okn]
             q1[sel], alpha1[sel], ok[sel], projected[sel] = qn[okn], near[okn], True, True
         bad = np.flatnonzero(~ok)
@@ -730,24 +803,34 @@ class _Sim:
                 if not bad.size:
                     break
                 fb = brs[bad] * np.asarray(flip)
-                qf = self._ik(_sub(c, bad), R_sh[bad], Rn[bad], alpha1[bad], fb, q_prev[bad])
-                okf = self._valid(qf, q_prev[bad], lim_bound)
+                qf = self._ik(_sub(c, bad), R_sh[bad], Rn[bad], alpha1[bad], fb, q_body[bad])
+                okf = self._valid(qf, q_prev[bad], lim_bound, idx[bad])
                 sel = bad[okf]
                 q1[sel], ok[sel], switched[sel] = qf[okf], True, True
                 self.branch[idx[sel]] = fb[okf]
                 bad = bad[~okf]
         bad = np.flatnonzero(~ok)
         self_only = np.zeros(B, bool)
+        if bad.size and p.heading_adapt:
+            self._adapt_heading(idx[bad], q1[bad], R_sh[bad], p_sh[bad], brs[bad], q_body[bad])
         if bad.size:
             xo = self.x[idx[bad]]
             Ro = self._rot_at(idx[bad])
             co = circle(g, R_sh[bad], p_sh[bad], xo, Ro[:, :, 1])
-            for frac in (1.0, 0.5, 0.25):
+            amax = p.alphadot_max * p.dt
+            tries = (1.0, 0.5, 0.25, -1.0, -0.5) if p.escape else (1.0, 0.5, 0.25)
+            for frac in tries:
                 if not bad.size:
                     break
-                a_try = _wrap(alpha0[bad] + frac * p.dt * dal[bad])
-                qs = self._ik(co, R_sh[bad], Ro, a_try, brs[bad], q_prev[bad])
-                oks = self._valid(qs, q_prev[bad], lim_bound)
+                if frac > 0:
+                    a_try = _wrap(alpha0[bad] + frac * p.dt * dal[bad])
+                else:
+                    # escape: the other way round the circle, at the rate limit (an edge
+                    # force can point at an arc that is only reachable through a limit)
+                    sgn = np.where(dal[bad] >= 0, 1.0, -1.0)
+                    a_try = _wrap(alpha0[bad] + frac * amax * sgn)
+                qs = self._ik(co, R_sh[bad], Ro, a_try, brs[bad], q_body[bad])
+                oks = self._valid(qs, q_prev[bad], lim_bound, idx[bad])
                 sel = bad[oks]
                 q1[sel], alpha1[sel], ok[sel], self_only[sel] = qs[oks], a_try[oks], True, True
                 x_new[sel] = xo[oks]
@@ -760,7 +843,13 @@ class _Sim:
         x_new = np.where(held[:, None], self.x[idx], x_new)
         dal_rec = np.where(held, 0.0, _wrap(alpha1 - alpha0))
         t0 = tm.add("dynamics", t0)
-        # commit
+        # commit (a held step keeps the trunk too)
+        if p.trunk_policy and g.body:
+            bn = np.where(held, beta_old, beta_new)
+            self.beta[idx] = bn
+            self.R_sh[idx], self.p_sh[idx] = shoulder_frame(g, bn, self.gamma[idx])
+        if p.contact_guard:
+            self.contact[idx] = np.where(held, self.contact[idx], self.cand[idx])
         _, _, pts = arm_fk(g, self.beta[idx], self.gamma[idx], q1[:, o:])
         self.E[idx] = pts[:, 1]
         self.q[idx], self.alpha[idx], self.x[idx] = q1, alpha1, x_new
@@ -810,133 +899,155 @@ class _Sim:
             out[rows, o:] = sol.q
         return out
 
-    def _valid(self, q: Array, prev: Array, bound: float) -> Bools:
+    def _margins(self, q: Array) -> Array:
+        """Joint-limit margins ``(B, n_arm + 1)`` [rad] of the arm joints and the wrist bend."""
+        o = self.g.arm_offset
+        lim = self.chain.limits[o:]
+        m = np.minimum(q[:, o:] - lim[:, 0], lim[:, 1] - q[:, o:])
+        return np.concatenate([m, (self.p.wrist_bend - np.abs(q[:, o + 5]))[:, None]], axis=1)
+
+    def _adapt_heading(
+        self,
+        runs: NDArray[np.intp],
+        q_rej: Array,
+        R_sh: Array,
+        p_sh: Array,
+        brs: NDArray[np.int64],
+        q_body: Array,
+    ) -> None:
+        """Heading adaptation after a rejected tool step (added, ``heading_adapt``): the joint
+        with the smallest margin in the rejected step gives a limit surface in x; the
+        gradient of its margin is taken by finite differences of the IK at the current alpha,
+        and the heading component that runs into the limit is removed (the tool slides along
+        the limit towards the target) plus a small push away from it. A step rejected by the
+        contact guard uses the arm's clearance to the obstacles and the trunk instead."""
+        p = self.p
+        valid = np.all(np.isfinite(q_rej), axis=1)
+        m_rej = np.where(valid[:, None], self._margins(np.nan_to_num(q_rej)), np.inf)
+        j = np.argmin(m_rej, axis=1)
+        near = m_rej[np.arange(runs.size), j] < p.limit_margin
+        contact = np.zeros(runs.size, bool)
+        if p.contact_guard and valid.any():
+            # a step rejected by the contact guard: slide along the obstacle (or trunk) surface
+            vr = np.flatnonzero(valid)
+            cl = self._contact(q_rej[vr], runs[vr])
+            contact[vr] = (cl < 0.0) & (cl < self.contact[runs[vr]])
+            near |= contact
+        if not near.any():
+            return
+        sel = np.flatnonzero(near)
+        r, j, contact = runs[sel], j[sel], contact[sel]
+        x, al = self.x[r], self.alpha[r]
+        Ro = self._rot_at(r)
+        h = 1e-3
+        base = None
+        grad = np.zeros((sel.size, 3))
+        for e in range(4):
+            xe = x.copy()
+            if e < 3:
+                xe[:, e] += h
+            ce = circle(self.g, R_sh[sel], p_sh[sel], xe, Ro[:, :, 1])
+            qe = self._ik(ce, R_sh[sel], Ro, al, brs[sel], q_body[sel])
+            me = self._margins(qe)[np.arange(sel.size), j]
+            if contact.any():
+                me = np.where(contact, self._contact(qe, r), me)
+            if e < 3:
+                grad[:, e] = me
+            else:
+                base = me
+        assert base is not None
+        grad = (grad - base[:, None]) / h
+        ng = np.linalg.norm(grad, axis=1)
+        okg = np.isfinite(ng) & (ng > 1e-9)
+        if not okg.any():
+            return
+        r, grad, ng = r[okg], grad[okg], ng[okg]
+        gh = grad / ng[:, None]
+        u = self.u[r]
+        un = np.einsum("bi,bi->b", u, gh)
+        u = u - np.minimum(un, 0.0)[:, None] * gh + p.adapt_push * gh
+        self.u[r] = u / np.linalg.norm(u, axis=1)[:, None]
+
+    def _valid(self, q: Array, prev: Array, bound: float, idx: NDArray[np.intp]) -> Bools:
         o = self.g.arm_offset
         ok = self.chain.within_limits(q, tol=1e-9)
         ok &= np.abs(q[:, o + 5]) <= self.p.wrist_bend + 1e-9
         ok &= np.max(np.abs(_wrap(q - prev)), axis=1) <= bound
+        if self.p.contact_guard and ok.any():
+            # a lower bound of the new clearance: no robot point moves farther than
+            # sum_i |dq_i| * lever (lever: the whole chain length plus the largest radius);
+            # the exact clearance is computed only where that bound is below GUARD_EXACT
+            sel = np.flatnonzero(ok)
+            lb = self.contact[idx[sel]] - np.abs(_wrap(q[sel] - prev[sel])).sum(1) * self.lever
+            ex = lb < GUARD_EXACT
+            cl = lb.copy()
+            if ex.any():
+                cl[ex] = self._contact(q[sel[ex]], idx[sel[ex]])
+            self.cand[idx[sel]] = cl
+            ok[sel] = (cl >= 0.0) | (cl >= self.contact[idx[sel]])
         return ok
 
-    def sectors(
-        self,
-        idx: NDArray[np.intp],
-        c: Circle,
-        R_sh: Array,
-        p_sh: Array,
-        lo: Array,
-        hi: Array,
-        cnt: NDArray[np.int64],
-    ) -> tuple[Array, Array, NDArray[np.int64]]:
-        """Intersect the joint-limit arcs with the obstacle-free arcs of each run."""
+    def _contact(self, q: Array, idx: NDArray[np.intp]) -> Array:
+        """Smallest clearance [m] per row ``(B,)`` of the upper arm, elbow, forearm, wrist and
+        hand [W, T] to the true obstacles and the trunk link (forearm, wrist and hand also
+        to the shoulder link, which touches the upper arm by construction)."""
+        g = self.g
+        o = g.arm_offset
+        pk = self.pk_raw.take(idx)
+        pkh = self.pk_hand.take(idx)
+        if not (pkh.cm.any() or pkh.bm.any()):
+            return np.full(q.shape[0], np.inf)
+        b = q[:, 0] if g.body else np.zeros(q.shape[0])
+        gm = q[:, 1] if g.body else np.zeros(q.shape[0])
+        _, x, pts = arm_fk(g, b, gm, q[:, o:])
+        S, E, W = pts[:, 0:1], pts[:, 1:2], pts[:, 2:3]
+        T = x[:, None]
+        cl = _arm_clearance(pk, S, E, W, self.radii)[:, 0]
+        far = (self.radii[2], self.r_wrist, self.r_hand)
+        return np.minimum(cl, _arm_clearance(pkh, E, W, T, far)[:, 0])
+
+    def arm_obstacles(
+        self, idx: NDArray[np.intp], c: Circle, R_sh: Array, p_sh: Array
+    ) -> list[tuple[Obstacle, ...]]:
+        """Per run: the (inflated) obstacles the arm bodies can reach on this step's circle.
+
+        Every arm body point lies within ``rho`` of the circle centre, so obstacles farther
+        than that (plus the arm margin, already in the inflated radii) cannot produce a
+        sector and are left out before the compiled root finder sees them."""
         pk = self.pk_arm.take(idx)
-        if not (pk.cm.any() or pk.bm.any()):
-            return lo, hi, cnt
-        p = self.p
-        # every arm body point lies within rho of the circle centre: skip far obstacles
+        out: list[tuple[Obstacle, ...]] = [self.arm_boxes[i] for i in idx.tolist()]
+        if not pk.cm.any():
+            return out
         C = np.einsum("bij,bj->bi", R_sh, c.a_c[:, None] * c.n) + p_sh
         rho = np.maximum(np.maximum(np.abs(c.a_c), c.r), np.abs(c.d - c.a_c)) + max(self.radii)
         Cx = np.broadcast_to(C[:, None], pk.ca.shape)
         dC, _, _ = capsule_distance(Cx, Cx, 0.0, pk.ca, pk.cb, pk.cr)
-        near = pk.cm & (dC - rho[:, None] < p.arm_margin + 1e-6)
-        rel = np.flatnonzero(near.any(axis=1) | pk.bm.any(axis=1))
-        if not rel.size:
-            return lo, hi, cnt
-        if rel.size < idx.size:
-            pk_r = _Packed(
-                pk.ca[rel],
-                pk.cb[rel],
-                pk.cr[rel],
-                near[rel],
-                *(getattr(pk, n)[rel] for n in ("bc", "bh", "brot", "bm")),
-            )
-            l2, h2, c2 = self._sectors_rows(
-                pk_r, _sub(c, rel), R_sh[rel], p_sh[rel], lo[rel], hi[rel], cnt[rel]
-            )
-            R = max(lo.shape[1], l2.shape[1])
-            lo_o = np.full((idx.size, R), np.nan)
-            hi_o = np.full((idx.size, R), np.nan)
-            lo_o[:, : lo.shape[1]], hi_o[:, : lo.shape[1]] = lo, hi
-            lo_o[rel], hi_o[rel] = np.nan, np.nan
-            lo_o[rel, : l2.shape[1]], hi_o[rel, : l2.shape[1]] = l2, h2
-            cnt = cnt.copy()
-            cnt[rel] = c2
-            return lo_o, hi_o, cnt
-        return self._sectors_rows(pk, c, R_sh, p_sh, lo, hi, cnt)
-
-    def _sectors_rows(
-        self,
-        pk: _Packed,
-        c: Circle,
-        R_sh: Array,
-        p_sh: Array,
-        lo: Array,
-        hi: Array,
-        cnt: NDArray[np.int64],
-    ) -> tuple[Array, Array, NDArray[np.int64]]:
-        p = self.p
-        idx = np.arange(lo.shape[0])
-        G = int(p.sector_grid)
-        grid = np.linspace(-np.pi, np.pi, G, endpoint=False)
-        B = idx.size
-        al = np.broadcast_to(grid, (B, G))
-        cl = self._clear(pk, c, R_sh, p_sh, al)
-        nxt = np.roll(cl, -1, axis=1)
-        change = (cl < 0) != (nxt < 0)
-        r_, j_ = np.nonzero(change)
-        roots = np.full((B, 1), np.nan)
-        if r_.size:
-            a0 = grid[j_]
-            a1 = a0 + TWO_PI / G
-            s0 = cl[r_, j_] < 0
-            sub = pk.take(r_)
-            cc = _sub(c, r_)
-            for _ in range(9):
-                m = (a0 + a1) / 2.0
-                cm_ = self._clear(sub, cc, R_sh[r_], p_sh[r_], m[:, None])[:, 0]
-                same = (cm_ < 0) == s0
-                a0 = np.where(same, m, a0)
-                a1 = np.where(same, a1, m)
-            found = (a0 + a1) / 2.0
-            counts = np.bincount(r_, minlength=B)
-            roots = np.full((B, max(int(counts.max()), 1)), np.nan)
-            starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-            roots[r_, np.arange(r_.size) - starts[r_]] = found
-        any_block = (cl < 0).any(axis=1)
-        if not np.any(any_block):
-            return lo, hi, cnt
-        sel = np.flatnonzero(any_block)
-        cands = np.concatenate([lo[sel], hi[sel], roots[sel]], axis=1)
-        S, W, M = partition(cands)
-        state = member(lo[sel], hi[sel], M) & (W > 0)
-        free = self._clear(pk.take(sel), _sub(c, sel), R_sh[sel], p_sh[sel], M) >= 0
-        l2, h2, c2 = runs(S, W, state & free)
-        R = max(lo.shape[1], l2.shape[1])
-        lo_o = np.full((B, R), np.nan)
-        hi_o = np.full((B, R), np.nan)
-        lo_o[:, : lo.shape[1]], hi_o[:, : lo.shape[1]] = lo, hi
-        lo_o[sel], hi_o[sel] = np.nan, np.nan
-        lo_o[sel, : l2.shape[1]], hi_o[sel, : l2.shape[1]] = l2, h2
-        cnt = cnt.copy()
-        cnt[sel] = c2
-        return lo_o, hi_o, cnt
-
-    def _clear(self, pk: _Packed, c: Circle, R_sh: Array, p_sh: Array, al: Array) -> Array:
-        ca, sa = np.cos(al)[..., None], np.sin(al)[..., None]
-        E_sh = c.a_c[:, None, None] * c.n[:, None, :] + c.r[:, None, None] * (
-            ca * c.u[:, None, :] + sa * c.v[:, None, :]
-        )
-        E = np.einsum("bij,bkj->bki", R_sh, E_sh) + p_sh[:, None, :]
-        W = (np.einsum("bij,bj->bi", R_sh, c.wrist) + p_sh)[:, None, :]
-        S = p_sh[:, None, :]
-        S = np.broadcast_to(S, E.shape)
-        W = np.broadcast_to(W, E.shape)
-        return _arm_clearance(pk, S, E, W, self.radii) - self.p.arm_margin
+        near = pk.cm & (dC - rho[:, None] < 1e-6)
+        for r in np.flatnonzero(near.any(axis=1)).tolist():
+            caps = self.arm_caps[int(idx[r])]
+            out[r] = tuple(caps[k] for k in np.flatnonzero(near[r]).tolist()) + out[r]
+        return out
 
 
-def _body_capsules(chain: Chain, g: ArmGeometry, starts: Array) -> list[list[Obstacle]]:
+def _inflate(ob: Obstacle, m: float) -> Obstacle:
+    """``ob`` grown by ``m`` [m] (a box by ``m`` on every face)."""
+    if m <= 0:
+        return ob
+    if isinstance(ob, Sphere):
+        return Sphere(ob.center, ob.radius + m, id=ob.id)
+    if isinstance(ob, Capsule):
+        return Capsule(ob.a, ob.b, ob.radius + m, id=ob.id)
+    if isinstance(ob, Box):
+        return Box(ob.center, ob.size + 2.0 * m, ob.rotation, id=ob.id)
+    raise InputError(f"unknown obstacle type {type(ob).__name__}", field="obstacles")
+
+
+def _body_capsules(
+    chain: Chain, g: ArmGeometry, starts: Array, *, touching: bool = False
+) -> list[list[Obstacle]]:
     """The body links before the arm (trunk) as capsule obstacles in S for each run: the
     trunk and shoulder are held, so they stay put; links touching the shoulder centre (they
-    touch the upper arm by construction) are left out."""
+    touch the upper arm by construction) are left out unless ``touching``."""
     o = g.arm_offset
     caps = [c for c in link_capsules(chain) if c.index < o]
     if not caps:
@@ -948,7 +1059,7 @@ def _body_capsules(chain: Chain, g: ArmGeometry, starts: Array) -> list[list[Obs
         row: list[Obstacle] = []
         for j, c in enumerate(caps):
             d, _, _ = capsule_distance(a[i, j], b[i, j], 0.0, p_sh[i], p_sh[i], 0.0)
-            if float(d) > 1e-9:
+            if touching or float(d) > 1e-9:
                 row.append(Capsule(a[i, j], b[i, j], float(rad[j]), id=f"body:{c.name}"))
         out.append(row)
     return out

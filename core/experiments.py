@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from core.arm import arm_fk, arm_geometry
 from core.attractor import AttractorParams, Trajectory, TrajectoryStatus, simulate_batch
 from core.chain import Chain
-from core.collision import obstacle_distances
+from core.collision import link_capsules, obstacle_distances
 from core.errors import InputError
 from core.ik import solve_branch
 from core.ik_types import ALL_BRANCHES, Targets
@@ -212,8 +212,9 @@ class Scenario:
         start: start joints ``(n,)`` [rad].
         target: target tool pose ``(4, 4)`` in S.
         obstacles: the obstacles (ids ``s0``, ``s1``, ... and ``elbow``).
-        feasible: the target has a feasible alpha on the start branch (joint limits, wrist
-            bend, obstacles) at the trial's trunk and shoulder.
+        feasible: the target pose can be held without contact at the trial's trunk and
+            shoulder: a feasible alpha on the start branch (joint limits, wrist bend,
+            obstacles and trunk links near the arm) and a hand clear of the obstacles.
         rejected: draws rejected before this one was kept.
     """
 
@@ -316,10 +317,17 @@ def _elbow_at(chain: Chain, T: Array, start: Array, alpha: float) -> Array | Non
 
 
 def _target_feasible(chain: Chain, T: Array, start: Array, obstacles: Sequence[Obstacle]) -> bool:
+    """The target pose can be held without contact: some alpha on the start branch meets the
+    joint limits and keeps the upper arm, elbow and forearm off the obstacles and the trunk
+    links, and the hand (wrist centre to tool point, fixed by the pose whatever alpha is)
+    does not penetrate an obstacle."""
+    from core.attractor import _body_capsules
+
     g = arm_geometry(chain)
     assert g is not None
     o = g.arm_offset
     br = np.where(start[[o + 1, o + 3, o + 5]] >= 0, 1, -1)
+    body = _body_capsules(chain, g, start[None])[0]
     st = solve_branch(
         chain,
         Targets.from_poses(T),
@@ -327,9 +335,16 @@ def _target_feasible(chain: Chain, T: Array, start: Array, obstacles: Sequence[O
         shoulder=float(start[1]) if g.body else 0.0,
         alpha=0.0,
         branch=br,
-        obstacles=obstacles,
+        obstacles=tuple(obstacles) + tuple(body),
     )
-    return bool(st.reach[0] and st.feasible.count[0] > 0)
+    if not (st.reach[0] and st.feasible.count[0] > 0):
+        return False
+    if obstacles and np.all(np.isfinite(st.joints[0])):
+        hand = [c for c in link_capsules(chain) if c.index == chain.dof - 1]
+        d = obstacle_distances(chain, st.joints[0], obstacles, capsules=hand).distance
+        if float(d.min()) < 0:
+            return False
+    return True
 
 
 def make_scenario(
@@ -409,7 +424,9 @@ def classify(traj_status: str, metrics: Mapping[str, object], scenario: Scenario
 
     infeasible_start: the trajectory could not start (status infeasible).
     unavoidable_by_alpha: an arm body penetrated an obstacle while every alpha would have.
-    infeasible_target: not reached, and the target has no feasible alpha on the branch.
+    infeasible_target: not reached, and the target pose cannot be held without contact: no
+    alpha on the branch meets the joint limits and keeps the arm off the obstacles and the
+    trunk, or the hand (fixed by the pose) penetrates an obstacle.
     For runs that reached the target: success_with_contact (some collision),
     joint_limit_violation, configuration_jump (a joint faster than 10 rad/s),
     else clean_success. For the others: collision, joint_limit_violation, stuck, timeout.

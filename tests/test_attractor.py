@@ -144,3 +144,43 @@ def test_edge_force_pushes_out_of_sectors() -> None:
         np.array([[-np.pi]]), np.array([[np.pi]]), np.array([1]), np.array([0.3]), 0.15
     )
     assert full[0] == 0.0
+
+
+def test_inflate_grows_every_obstacle_kind() -> None:
+    """The arm margin is passed to the IK as inflated obstacles (boxes on every face)."""
+    from core.attractor import _inflate
+    from core.obstacles import Box, Capsule
+
+    s = _inflate(Sphere(np.zeros(3), 0.05, id="s"), 0.02)
+    c = _inflate(Capsule(np.zeros(3), np.ones(3), 0.05, id="c"), 0.02)
+    b = _inflate(Box(np.zeros(3), np.array([0.1, 0.2, 0.3]), id="b"), 0.02)
+    assert isinstance(s, Sphere) and s.radius == pytest.approx(0.07) and s.id == "s"
+    assert isinstance(c, Capsule) and c.radius == pytest.approx(0.07)
+    assert isinstance(b, Box) and np.allclose(b.size, [0.14, 0.24, 0.34])
+
+
+def test_trunk_policy_moves_the_trunk_rate_limited(reach: tuple[object, ...]) -> None:
+    """Spec 9.6 policy: the trunk heads for atan2(W_y, W_x) of the target wrist at most
+    trunk_rate fast, and the recorded joints still reproduce the tool path (short run)."""
+    ch, q0, T1, obs, _ = reach
+    p = AttractorParams(trunk_policy=1.0, trunk_rate=0.5, max_duration=1.0)
+    tr = simulate(ch, q0, Targets.from_poses(T1), obs, p, np.random.default_rng(1))
+    beta = tr.joints[:, 0]
+    W = T1[:3, 3] - 0.285 * T1[:3, 1]
+    goal = np.arctan2(W[1], W[0])
+    assert np.all(np.abs(np.diff(beta)) <= 0.5 * p.dt + 1e-12)
+    assert abs(beta[-1] - goal) < abs(beta[0] - goal)
+    np.testing.assert_allclose(fk(ch, tr.joints)[:, :3, 3], tr.ee_position, atol=1e-9)
+
+
+def test_contact_guard_keeps_the_arm_off_the_trunk() -> None:
+    """A target beside the trunk, where the forearm would be pressed into the trunk link:
+    with the contact guard no arm body penetrates the trunk (self clearance >= 0)."""
+    ch = mrobot9()
+    q0 = start_configuration(ch, ScenarioSpec())
+    T1 = fk(ch, q0)
+    T1[:3, 3] = [0.42, 0.02, 0.10]
+    p = AttractorParams(max_duration=3.0)
+    tr = simulate(ch, q0, Targets.from_poses(T1), [], p, np.random.default_rng(2))
+    assert tr.metrics["min_clearance_self"] >= 0.0, tr.metrics
+    assert tr.metrics["collisions_self"] == 0

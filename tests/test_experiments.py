@@ -205,3 +205,17 @@ def test_summarize_counts() -> None:
     assert out["success_rate_feasible"] == pytest.approx(0.5)
     assert out["classes"]["timeout"] == 1  # type: ignore[index]
     assert out["wall_s"] == {"ik_wall_s": 3.0}
+
+
+def test_target_with_the_hand_in_an_obstacle_is_infeasible() -> None:
+    """The hand (wrist centre to tool point) is fixed by the target pose: a sphere on it
+    makes the scenario infeasible whatever alpha is, a sphere beside it does not."""
+    from core.experiments import _target_feasible
+
+    ch = mrobot9()
+    q0 = start_configuration(ch, ScenarioSpec())
+    T = fk(ch, q0)
+    T[:3, 3] = [0.65, 0.10, 0.30]
+    mid = T[:3, 3] - 0.14 * T[:3, 1]  # halfway along the hand
+    assert not _target_feasible(ch, T, q0, [Sphere(mid + np.array([0, 0, 0.05]), 0.03, id="on")])
+    assert _target_feasible(ch, T, q0, [Sphere(mid + np.array([0, 0, 0.15]), 0.03, id="off")])

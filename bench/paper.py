@@ -1,0 +1,256 @@
+"""The paper's results reproduced by one command (Iossifidis, PECCS 2014; spec sections 9-10).
+
+    .venv/bin/python bench/paper.py [--runs 1000] [--workers 2] [--seed 11] [--out docs/paper]
+
+Writes to ``--out``:
+
+* ``fig6_body_sweep.png``: trunk (beta) and shoulder (gamma) swept over +-30 deg with the tool
+  pose and alpha held (:func:`core.ik.solve` with a fixed alpha): the arm joints move, the
+  tool pose does not; the largest position and orientation drift (FK of the solutions
+  against the target) is reported.
+* ``fig7_reach.png``: a reach around a sphere on the straight line (attractor dynamics of
+  spec 9): the 3-D tool and elbow paths, the obstacle and the arm at a few instants.
+* ``classification.md`` (and ``summary.json``): the outcome classes of ``--runs`` seeded
+  experiments on the default scenario family (spec 10.1), the goal rates and the timing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from core.arm import arm_fk, arm_geometry
+from core.attractor import AttractorParams, simulate
+from core.experiments import (
+    CLASSES,
+    FEASIBLE_EXCLUDED,
+    RunResult,
+    ScenarioSpec,
+    run_experiments,
+    start_configuration,
+    summarize,
+)
+from core.fk import fk
+from core.ik import solve
+from core.ik_types import Targets
+from core.obstacles import Sphere
+from core.presets import mrobot9
+from core.se3 import rotation_angle
+
+
+def fig6(out: Path, steps: int = 61) -> dict[str, float]:
+    """Trunk and shoulder swept over +-30 deg at a fixed tool pose and alpha."""
+    ch = mrobot9()
+    q0 = start_configuration(ch, ScenarioSpec())
+    T = fk(ch, q0)
+    sweep = np.radians(np.linspace(-30.0, 30.0, steps))
+    res: dict[str, float] = {}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for ax, name in zip(axes, ("trunk", "shoulder"), strict=True):
+        tg = Targets.from_poses(np.broadcast_to(T, (steps, 4, 4)).copy())
+        zero = np.zeros(steps)
+        trunk, shoulder = (sweep, zero) if name == "trunk" else (zero, sweep)
+        sols = solve(ch, tg, trunk=trunk, shoulder=shoulder, alpha=0.0, seed=q0)
+        ok = np.array([r.status.value == "ok" and bool(r.solutions) for r in sols])
+        Q = np.full((steps, ch.dof), np.nan)
+        for i, r in enumerate(sols):
+            if ok[i]:
+                Q[i] = r.solutions[0].joints
+        Tf = fk(ch, Q[ok])
+        dp = np.linalg.norm(Tf[:, :3, 3] - T[:3, 3], axis=1)
+        dr = np.array([rotation_angle(T[:3, :3].T @ R) for R in Tf[:, :3, :3]])
+        res[f"{name}_solved"] = float(ok.mean())
+        res[f"{name}_max_position_drift_m"] = float(dp.max()) if dp.size else float("nan")
+        res[f"{name}_max_orientation_drift_rad"] = float(dr.max()) if dr.size else float("nan")
+        deg = np.degrees(sweep)
+        for j in range(2, ch.dof):
+            ax.plot(deg, np.degrees(Q[:, j]), label=ch.joint_names[j])
+        ax.set_xlabel(f"{name} angle [deg]")
+        ax.set_title(
+            f"{name} swept, alpha = 0: tool drift {res[f'{name}_max_position_drift_m']:.1e} m"
+        )
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("arm joint angle [deg]")
+    axes[1].legend(fontsize=7, loc="best")
+    fig.suptitle("Fig. 6: the tool pose is invariant under trunk and shoulder motion")
+    fig.tight_layout()
+    fig.savefig(out / "fig6_body_sweep.png", dpi=120)
+    plt.close(fig)
+    return res
+
+
+def fig7(out: Path) -> dict[str, object]:
+    """A reach around a sphere on the straight line, as a 3-D trajectory plot."""
+    ch = mrobot9()
+    g = arm_geometry(ch)
+    assert g is not None
+    q0 = start_configuration(ch, ScenarioSpec())
+    T0 = fk(ch, q0)
+    T1 = T0.copy()
+    T1[:3, 3] = [0.70, 0.05, 0.30]
+    x0 = T0[:3, 3]
+    centre = x0 + 0.5 * (T1[:3, 3] - x0) + np.array([0.0, 0.0, 0.01])
+    ob = Sphere(centre, 0.04, id="obstacle")
+    tr = simulate(ch, q0, Targets.from_poses(T1), [ob], AttractorParams(), np.random.default_rng(1))
+    o = g.arm_offset
+    _, X, pts = arm_fk(g, tr.joints[:, 0], tr.joints[:, 1], tr.joints[:, o:])
+    fig = plt.figure(figsize=(8, 7))
+    ax = fig.add_subplot(projection="3d")
+    ax.plot(*X.T, "b-", label="tool path")
+    ax.plot(*pts[:, 1].T, "g--", label="elbow path")
+    ax.plot(*np.stack([x0, T1[:3, 3]]).T, "k:", label="straight line")
+    for k in np.linspace(0, len(X) - 1, 5).astype(int):
+        chain_pts = np.vstack([[0.0, 0.0, 0.0], pts[k, 0], pts[k, 1], pts[k, 2], X[k]])
+        ax.plot(*chain_pts.T, "-o", color="0.5", ms=3, lw=1)
+    u, v = np.mgrid[0 : 2 * np.pi : 24j, 0 : np.pi : 12j]
+    ax.plot_surface(
+        centre[0] + ob.radius * np.cos(u) * np.sin(v),
+        centre[1] + ob.radius * np.sin(u) * np.sin(v),
+        centre[2] + ob.radius * np.cos(v),
+        color="r",
+        alpha=0.4,
+    )
+    ax.scatter(*x0, color="b", marker="s", label="start")
+    ax.scatter(*T1[:3, 3], color="m", marker="*", s=80, label="target")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    allp = np.vstack([X, pts[:, 0], pts[:, 1], centre[None]])
+    mid, half = (allp.max(0) + allp.min(0)) / 2.0, (allp.max(0) - allp.min(0)).max() / 2.0 + 0.05
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(mid[2] - half, mid[2] + half)
+    ax.set_box_aspect((1, 1, 1))
+    m = tr.metrics
+    ax.set_title(
+        f"Fig. 7: reach around an obstacle ({tr.status.value}, t = {m['time_to_target']:.2f} s, "
+        f"path ratio {m['path_ratio']:.2f}, tool clearance {m['min_clearance_tool']:.3f} m)",
+        fontsize=9,
+    )
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "fig7_reach.png", dpi=120)
+    plt.close(fig)
+    keys = ("time_to_target", "path_ratio", "min_clearance_tool", "min_clearance_arm")
+    return {"status": tr.status.value, **{k: m[k] for k in keys}}
+
+
+def _work(args: tuple[int, int, list[int]]) -> list[RunResult]:
+    seed, total, idx = args
+    return run_experiments(
+        mrobot9(), ScenarioSpec(), AttractorParams(), seed=seed, total=total, indices=idx
+    )
+
+
+def table(runs: int, workers: int, seed: int) -> tuple[dict[str, object], float]:
+    """The classification of ``runs`` seeded experiments (default scenario family)."""
+    t0 = time.perf_counter()
+    parts = [list(range(w, runs, workers)) for w in range(workers)]
+    jobs = [(seed, runs, p) for p in parts]
+    if workers == 1:
+        res = _work(jobs[0])
+    else:
+        with ProcessPoolExecutor(workers) as ex:
+            res = [r for part in ex.map(_work, jobs) for r in part]
+    wall = time.perf_counter() - t0
+    res.sort(key=lambda r: r.index)
+    return summarize(res), wall
+
+
+def _fmt(x: object) -> str:
+    if isinstance(x, float):
+        return "n/a" if math.isnan(x) else f"{x:.4g}"
+    return str(x)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--runs", type=int, default=1000)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "docs/paper")
+    a = ap.parse_args()
+    out: Path = a.out
+    out.mkdir(parents=True, exist_ok=True)
+    f6 = fig6(out)
+    f7 = fig7(out)
+    s, wall = table(a.runs, a.workers, a.seed)
+    classes = s["classes"]
+    assert isinstance(classes, dict)
+    n = int(s["runs"])  # type: ignore[call-overload]
+    lines = [
+        "# The paper reproduced (generated by `bench/paper.py`; do not edit)",
+        "",
+        f"Command: `.venv/bin/python bench/paper.py --runs {a.runs} --workers {a.workers} "
+        f"--seed {a.seed}`",
+        "",
+        "## Fig. 6: trunk and shoulder swept over +-30 deg, tool pose and alpha = 0 held",
+        "",
+        "![Fig. 6](fig6_body_sweep.png)",
+        "",
+        "| swept | solved | max position drift [m] | max orientation drift [rad] |",
+        "| --- | --- | --- | --- |",
+    ]
+    for name in ("trunk", "shoulder"):
+        lines.append(
+            f"| {name} | {_fmt(f6[f'{name}_solved'])} | "
+            f"{_fmt(f6[f'{name}_max_position_drift_m'])} | "
+            f"{_fmt(f6[f'{name}_max_orientation_drift_rad'])} |"
+        )
+    lines += [
+        "",
+        "## Fig. 7: a reach around an obstacle",
+        "",
+        "![Fig. 7](fig7_reach.png)",
+        "",
+        ", ".join(f"{k} = {_fmt(v)}" for k, v in f7.items()),
+        "",
+        f"## Classification of {n} runs (seed {a.seed}, default scenario family, spec 10.1)",
+        "",
+        "| class | runs | share |",
+        "| --- | --- | --- |",
+    ]
+    for c in CLASSES:
+        k = int(classes.get(c, 0))
+        excl = " (not feasible)" if c in FEASIBLE_EXCLUDED else ""
+        lines.append(f"| {c}{excl} | {k} | {k / max(n, 1):.3f} |")
+    keys = (
+        "feasible_runs",
+        "success_rate_feasible",
+        "clean_success_rate_feasible",
+        "collision_rate_feasible",
+        "joint_limit_violation_rate",
+        "configuration_jump_rate",
+        "median_path_ratio",
+        "median_time_to_target",
+        "min_clearance_tool",
+        "min_clearance_arm",
+        "max_joint_speed",
+        "max_torque",
+    )
+    lines += ["", "| metric | value |", "| --- | --- |"]
+    lines += [f"| {k} | {_fmt(s[k])} |" for k in keys]
+    lines += [
+        "",
+        f"Wall time {wall:.1f} s on {a.workers} workers ({n / wall:.1f} experiments/s).",
+        "",
+    ]
+    (out / "classification.md").write_text("\n".join(lines))
+    (out / "summary.json").write_text(
+        json.dumps({"fig6": f6, "fig7": f7, "batch": s, "wall_s": wall}, indent=1, default=float)
+    )
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
