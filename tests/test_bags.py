@@ -513,7 +513,7 @@ def test_bad_input(runs_: list[Any], kwargs: dict[str, Any], match: str, tmp_pat
 
 def test_real_trajectory_bag(tmp_path: Path) -> None:
     """A trajectory of core.attractor.simulate writes and reads back (count = its length)."""
-    attractor = pytest.importorskip("core.attractor", reason="core.attractor not merged yet")
+    from core import attractor
     from core.ik_types import Targets
 
     lo, hi = CHAIN.limits[:, 0], CHAIN.limits[:, 1]
