@@ -60,7 +60,7 @@ BAG_SUFFIX = {"mcap": ".mcap", "sqlite3": ".zip", "rosbag1": ".bag"}
 
 def is_job_id(value: str) -> bool:
     """True for a well-formed job id (32 lowercase hex digits)."""
-    return bool(_JOB_ID.match(value))
+    return bool(_JOB_ID.fullmatch(value))
 
 
 def iso_utc(ts: float | None) -> str | None:
@@ -320,7 +320,7 @@ class JobStore:
         out: dict[int, int] = {}
         with contextlib.suppress(FileNotFoundError):
             for name in os.listdir(self.job_dir(job_id) / "chunks"):
-                m = _CHUNK_FILE.match(name)
+                m = _CHUNK_FILE.fullmatch(name)
                 if m:
                     k, n = int(m.group(1)), int(m.group(2))
                     out[k] = max(n, out.get(k, 0))
@@ -342,7 +342,7 @@ class JobStore:
     def list_page(self, *, limit: int, cursor: str | None) -> tuple[list[str], str | None]:
         """Ids of one page, newest first, and the cursor of the next page (or ``None``)."""
         try:
-            names = [n for n in os.listdir(self.root / "index") if _INDEX_ENTRY.match(n)]
+            names = [n for n in os.listdir(self.root / "index") if _INDEX_ENTRY.fullmatch(n)]
         except FileNotFoundError:
             return [], None
         names.sort(reverse=True)
