@@ -258,7 +258,9 @@ def _replace(b: IKBatch, idx: NDArray[np.intp], p: IKBatch) -> IKBatch:
     trunk[idx], shoulder[idx] = p.trunk, p.shoulder
     count = b.count.copy()
     count[idx] = p.count
-    sf = _put_arcs(_ArcSet3(b.solution_feasible, S), idx, _ArcSet3(p.solution_feasible, S))
+    sf = _put_arcs(
+        _pad_solution_arcs(b.solution_feasible, S), idx, _pad_solution_arcs(p.solution_feasible, S)
+    )
     forb = dict(b.forbidden)
     R = max(
         [1] + [a.lo.shape[-1] for _, a in b.forbidden] + [a.lo.shape[-1] for _, a in p.forbidden]
@@ -298,7 +300,7 @@ def _replace(b: IKBatch, idx: NDArray[np.intp], p: IKBatch) -> IKBatch:
     )
 
 
-def _ArcSet3(a: ArcSet, S: int) -> ArcSet:
+def _pad_solution_arcs(a: ArcSet, S: int) -> ArcSet:
     """Pad a per-solution arc set ``(N, S', R)`` to S solutions."""
     if a.lo.shape[1] >= S:
         return a
