@@ -53,6 +53,9 @@ class Settings(BaseSettings):
     max_job_experiments: int = Field(
         default=100_000, ge=1, description="most runs per job (413 above)"
     )
+    max_trajectory_steps: int = Field(
+        default=50_000, ge=1, description="most integration steps of one POST /v1/trajectories"
+    )
     max_active_jobs: int = Field(
         default=16, ge=1, description="most jobs queued or running at once (413 above)"
     )
@@ -101,6 +104,7 @@ environment (pydantic-settings, prefix MROBOT_):
   MROBOT_EMBEDDED_WORKER run the job consumer inside 'serve' (default true; --no-worker = false)
   MROBOT_JOB_WORKERS     job worker processes per consumer (default: CPU count; --job-workers
                          for 'serve', --workers for 'worker')
+  MROBOT_MAX_TRAJECTORY_STEPS  most steps of one POST /v1/trajectories (default 50000; 413)
   MROBOT_MAX_JOB_EXPERIMENTS  most runs per job (default 100000; 413 above)
   MROBOT_MAX_ACTIVE_JOBS jobs queued or running at once (default 16; 413 above)
   MROBOT_JOB_CHUNK_SIZE  runs per chunk task (default 25)

@@ -280,3 +280,12 @@ def test_openapi_request_schema(client) -> None:
     for ref in {part.split('"')[0] for part in text.split('"$ref": "')[1:]}:
         name = ref.removeprefix("#/components/schemas/")
         assert name in doc["components"]["schemas"], ref
+
+
+def test_step_limit_comes_from_settings(make_client) -> None:
+    """MROBOT_MAX_TRAJECTORY_STEPS bounds max_duration / dt (413 names the limit)."""
+    small = make_client(max_trajectory_steps=50)
+    r = post(small, body(dt=0.01, max_duration=1.0))
+    assert r.status_code == 413
+    assert "50" in r.text
+    assert post(small, body(dt=0.01, max_duration=0.4)).status_code == 200

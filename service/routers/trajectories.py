@@ -17,7 +17,6 @@ from starlette.responses import Response
 from api_schemas.common import provenance
 from api_schemas.robots import resolve_robot
 from api_schemas.trajectories import (
-    DEFAULT_MAX_STEPS,
     SEED,
     SOLVER,
     TrajectoryRequest,
@@ -144,7 +143,7 @@ def post_trajectory(
     representation = negotiate(format_, accept)
     req = parse_trajectory_request(decode_json(body))
     chain = resolve_robot(req.robot, catalog.get)
-    max_steps = int(getattr(settings, "max_trajectory_steps", DEFAULT_MAX_STEPS))
+    max_steps = settings.max_trajectory_steps
     call = trajectory_call(req, chain, max_steps=max_steps)
     traj = simulate(
         call.chain,
