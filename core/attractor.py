@@ -35,7 +35,13 @@ One explicit Euler step (spec 9.5), for all active runs at once:
    heading (``heading_adapt``): its component into the blocking joint limit (or into the
    obstacle / trunk contact) is removed, so the tool slides along the limit.
    With ``contact_guard`` a step after which an arm body or the hand penetrates an
-   obstacle or a trunk link (deeper than before) is rejected like a joint-limit violation.
+   obstacle or a trunk link (deeper than before) is rejected like a joint-limit violation;
+7. joint-space final approach (``approach_dist``): a run whose tool step was rejected near
+   the target switches, if a target configuration with a clear straight joint path exists,
+   to moving its joints straight towards it (the tool pose then comes from the FK), since
+   the tool otherwise slides or circles along a joint-limit surface (hand roll at +-170 deg,
+   the elbow limit) without getting in; a blocked approach is left after
+   ``approach_patience``.
 
 Velocities and accelerations come from backward differences of the joints, efforts from
 :func:`core.dynamics.inverse_dynamics` (gravity -z).
@@ -55,6 +61,7 @@ from numpy.typing import ArrayLike, NDArray
 from core.arm import (
     ArmGeometry,
     Circle,
+    alpha_of,
     arm_fk,
     arm_geometry,
     circle,
@@ -161,6 +168,29 @@ class AttractorParams:
         stuck_window: a run whose tool moved less than ``stuck_distance`` during this
             long is stopped as stuck [s].
         stuck_distance: see ``stuck_window`` [m].
+        approach_dist: joint-space final approach (added; 0: off). A run whose tool step was
+            rejected (a self-motion-only or held step) within this distance of the target [m],
+            or anywhere once its tool has not moved by ``stuck_distance`` for half the
+            ``stuck_window`` (it would end as stuck otherwise), picks the target
+            configuration nearest in joint space (alphas on a 5 deg grid, the shoulder and
+            wrist branches of the run and their flips, the elbow sign kept) that is inside
+            the limits by ``limit_margin / 2`` and clears the obstacles and the trunk by
+            ``arm_margin / 2``, and from then on moves its joints straight
+            towards it at ``approach_speed`` (the box of joint limits is convex, so the whole
+            path is inside the limits; every step still passes the speed check and the
+            contact guard, and the tool point keeps ``r_ee + margin / 3`` from the
+            obstacles (checked on 10 samples of the joint path up front, and on every step),
+            else it is held). The tool leaves the straight line there, but joint-limit
+            surfaces (hand roll, elbow) near the target cannot trap it any more.
+        approach_speed: the largest joint speed of the final approach [rad/s].
+        approach_max_joint: target configurations farther than this from the current joints
+            (largest single joint change) are not used for the final approach [rad] (a long
+            joint path swings the arm far from the straight tool path; default 2 pi: no
+            cap, since escaping a hand-roll trap needs the roll to go the long way round:
+            on 300 runs a cap of 1 rad lowered the feasible success from 0.967 to 0.907).
+        approach_patience: a final approach held (blocked by the contact guard or the tool
+            clearance) this long in a row is left for good and the attractor dynamics take
+            over again from where it stopped [s].
     """
 
     dt: float = 0.005
@@ -198,6 +228,10 @@ class AttractorParams:
     adapt_push: float = 0.3
     stuck_window: float = 1.5
     stuck_distance: float = 0.002
+    approach_dist: float = 0.15
+    approach_speed: float = 1.5
+    approach_patience: float = 0.25
+    approach_max_joint: float = 2.0 * math.pi
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -207,7 +241,8 @@ class AttractorParams:
         positive = (
             *("dt", "max_duration", "lam_tar", "beta2", "r_ee", "v_max", "tau_v", "tau_obs"),
             *("c_v", "dsig_e", "alphadot_max", "eps_tar", "wrist_bend", "max_joint_speed"),
-            *("stuck_window", "trunk_rate"),
+            *("stuck_window", "trunk_rate", "approach_speed", "approach_patience"),
+            "approach_max_joint",
         )
         for name in positive:
             if getattr(self, name) <= 0:
@@ -215,6 +250,7 @@ class AttractorParams:
         nonneg = (
             *("beta1", "sig0", "margin", "hand_margin", "d_infl", "lam_alpha", "lam_pref"),
             *("noise_q", "arm_margin", "limit_margin", "singular_margin", "stuck_distance"),
+            "approach_dist",
         )
         for name in nonneg:
             if getattr(self, name) < 0:
@@ -447,6 +483,7 @@ FLAGS = (
     "branch_switch",
     "reference_singular",
     "self_motion_only",
+    "joint_approach",
 )
 
 
@@ -578,6 +615,11 @@ class _Sim:
         )
         self.cand = self.contact.copy()
         self.anchor = x0.copy()
+        self.approach_on = np.zeros(N, bool)
+        self.approach_off = np.zeros(N, bool)  # left the approach once: not re-entered
+        self.approach_held = np.zeros(N, np.int64)  # consecutive held approach steps
+        self.approach_wait = np.zeros(N, np.int64)  # first step of the next entry test
+        self.q_goal = np.full((N, chain.dof), np.nan)
         self.alpha_pref = (
             self._target_preference(targets) if p.pref_from_target else (np.full(N, p.alpha_pref))
         )
@@ -714,6 +756,12 @@ class _Sim:
     def step(self, idx: NDArray[np.intp], k: int) -> None:
         """Advance the runs ``idx`` from record k to k + 1."""
         p, g, tm = self.p, self.g, self.timer
+        ap = self.approach_on[idx]
+        if ap.any():
+            self._approach_step(idx[ap], k)
+            idx = idx[~ap]
+            if not idx.size:
+                return
         o = g.arm_offset
         t0 = time.perf_counter()
         x_new, _ = self.heading(idx, k)
@@ -865,7 +913,147 @@ class _Sim:
         f["branch_switch"][idx, k + 1] = switched
         f["reference_singular"][idx, k + 1] = c.reference_margin < REFERENCE_SIN
         self.length[idx] = k + 2
+        if p.approach_dist > 0:
+            d_now = np.linalg.norm(self.target[idx] - x_new, axis=1)
+            still = (k + 1) * p.dt - self.tool_last[idx] >= p.stuck_window / 2.0
+            near = (d_now < p.approach_dist) | still
+            enter = (held | self_only) & near & ~self.approach_off[idx]
+            enter &= self.approach_wait[idx] <= k
+            if enter.any():
+                self._enter_approach(idx[enter])
+                # a run without a clear approach tries again after approach_patience
+                self.approach_wait[idx[enter]] = k + max(1, round(p.approach_patience / p.dt))
         tm.add("dynamics", t0)
+
+    def _enter_approach(self, runs: NDArray[np.intp]) -> None:
+        """Pick the target configurations of the joint-space final approach (see
+        ``AttractorParams.approach_dist``) and switch the runs that have one into it."""
+        p, g, chain = self.p, self.g, self.chain
+        o = g.arm_offset
+        n = runs.size
+        q = self.q[runs]
+        M = 72
+        rr = np.repeat(np.arange(n), M)
+        a_all = np.tile(np.linspace(-np.pi, np.pi, M, endpoint=False), n)
+        R_sh, p_sh = self.R_sh[runs][rr], self.p_sh[runs][rr]
+        R1 = self.R1[runs][rr]
+        c = circle(g, R_sh, p_sh, self.target[runs][rr], R1[:, :, 1])
+        if not np.all(c.reach):
+            keep = np.flatnonzero(c.reach)
+            rr, a_all, R_sh, R1 = rr[keep], a_all[keep], R_sh[keep], R1[keep]
+            c = _sub(c, keep)
+        best = np.full(n, np.inf)
+        q_best = np.full((n, chain.dof), np.nan)
+        brs = self.branch[runs][rr]
+        zb, zf = np.zeros(rr.size, bool), np.zeros(rr.size)
+        for flip in ((1, 1, 1), (-1, 1, 1), (1, 1, -1), (-1, 1, -1)):
+            fb = brs * np.asarray(flip)
+            qc = q[rr].copy()
+            for key in {tuple(int(s) for s in r) for r in fb}:
+                rows = np.flatnonzero(np.all(fb == key, axis=1))
+                sol = solve_arm(
+                    g,
+                    _sub(c, rows),
+                    a_all[rows],
+                    R_sh[rows],
+                    R1[rows],
+                    zb[rows],
+                    zf[rows],
+                    shoulder=key[0],
+                    elbow=key[1],
+                    wrist=key[2],
+                    prev=q[rr[rows], o:],
+                )
+                qc[rows, o:] = sol.q
+            fin = np.all(np.isfinite(qc), axis=1)
+            ok = fin & (self._margins(np.nan_to_num(qc)).min(axis=1) >= p.limit_margin / 2.0)
+            if p.contact_guard and ok.any():
+                sel = np.flatnonzero(ok)
+                ok[sel] = self._contact(qc[sel], runs[rr[sel]]) >= p.arm_margin / 2.0
+            ok &= np.abs(np.nan_to_num(qc) - q[rr]).max(axis=1) <= p.approach_max_joint
+            if ok.any():
+                ok[ok] = self._path_clear(q[rr[ok]], qc[ok], runs[rr[ok]])
+            cost = np.where(ok, np.abs(np.nan_to_num(qc) - q[rr]).max(axis=1), np.inf)
+            for j in np.flatnonzero(ok).tolist():
+                r = int(rr[j])
+                if cost[j] < best[r]:
+                    best[r], q_best[r] = cost[j], qc[j]
+        found = np.isfinite(best)
+        self.q_goal[runs[found]] = q_best[found]
+        self.approach_on[runs[found]] = True
+
+    def _path_clear(self, q0: Array, q1: Array, runs: NDArray[np.intp]) -> Bools:
+        """The straight joint path q0 -> q1 (rows) keeps the arm bodies off the obstacles and
+        the trunk and the tool point ``r_ee + margin / 3`` off the obstacles, at 10 samples."""
+        p, g = self.p, self.g
+        o = g.arm_offset
+        n = runs.size
+        S = 10
+        s = np.tile(np.linspace(0.1, 1.0, S), n)
+        rr = np.repeat(np.arange(n), S)
+        qs = q0[rr] + s[:, None] * (q1[rr] - q0[rr])
+        ok = np.ones(rr.size, bool)
+        if p.contact_guard:
+            ok &= self._contact(qs, runs[rr]) >= 0.0
+        pk = self.pk.take(runs[rr])
+        if pk.cm.any() or pk.bm.any():
+            b = self.beta[runs[rr]]
+            gm = self.gamma[runs[rr]]
+            _, xs, _ = arm_fk(g, b, gm, qs[:, o:])
+            xp = xs[:, None]
+            tool = _arm_clearance(pk, xp, xp, xp, (p.r_ee, p.r_ee, p.r_ee))[:, 0]
+            ok &= tool >= p.margin / 3.0
+        return np.asarray(ok.reshape(n, S).all(axis=1))
+
+    def _approach_step(self, idx: NDArray[np.intp], k: int) -> None:
+        """One step of the joint-space final approach for the runs ``idx``."""
+        p, g = self.p, self.g
+        o = g.arm_offset
+        q_prev = self.q[idx]
+        dq = self.q_goal[idx] - q_prev
+        big = np.abs(dq).max(axis=1)
+        scale = np.minimum(1.0, p.approach_speed * p.dt / np.maximum(big, 1e-12))
+        q1 = q_prev + scale[:, None] * dq
+        ok = self._valid(q1, q_prev, p.max_joint_speed * p.dt, idx)
+        b = self.beta[idx]
+        gm = self.gamma[idx]
+        _, x1, pts = arm_fk(g, b, gm, q1[:, o:])
+        pk = self.pk.take(idx)
+        if pk.cm.any() or pk.bm.any():
+            xp = x1[:, None]
+            x0 = self.x[idx][:, None]
+            r3 = (p.r_ee, p.r_ee, p.r_ee)
+            cl1 = _arm_clearance(pk, xp, xp, xp, r3)[:, 0]
+            cl0 = _arm_clearance(pk, x0, x0, x0, r3)[:, 0]
+            ok &= (cl1 >= p.margin / 3.0) | (cl1 >= cl0)
+        held = ~ok
+        q1[held] = q_prev[held]
+        x1[held] = self.x[idx][held]
+        self.approach_held[idx] = np.where(held, self.approach_held[idx] + 1, 0)
+        quit_ = self.approach_held[idx] * p.dt >= p.approach_patience
+        if quit_.any():
+            self.approach_on[idx[quit_]] = False
+            self.approach_off[idx[quit_]] = True
+        _, _, pts = arm_fk(g, b, gm, q1[:, o:])
+        a1, _ = alpha_of(g, b, gm, q1[:, o:])
+        a1 = np.where(np.isnan(a1), self.alpha[idx], a1)
+        if p.contact_guard:
+            self.contact[idx] = np.where(held, self.contact[idx], self.cand[idx])
+        qa = q1[:, o:]
+        br_new = np.stack([np.where(qa[:, c] >= 0, 1, -1) for c in (1, 3, 5)], axis=1)
+        self.flags["branch_switch"][idx, k + 1] = np.any(br_new != self.branch[idx], axis=1)
+        self.branch[idx] = br_new.astype(np.int64)
+        speed = np.linalg.norm(x1 - self.x[idx], axis=1) / p.dt
+        self.v[idx] = speed
+        self.dalpha[idx, k + 1] = _wrap(a1 - self.alpha[idx])
+        self.E[idx] = pts[:, 1]
+        self.q[idx], self.alpha[idx], self.x[idx] = q1, a1, x1
+        self.Q[idx, k + 1], self.X[idx, k + 1], self.A[idx, k + 1] = q1, x1, a1
+        self.V[idx, k + 1] = speed
+        f = self.flags
+        f["held"][idx, k + 1] = held
+        f["joint_approach"][idx, k + 1] = True
+        self.length[idx] = k + 2
 
     def _rot_at(self, idx: NDArray[np.intp]) -> Array:
         d = np.linalg.norm(self.target[idx] - self.x[idx], axis=1)
@@ -1262,6 +1450,7 @@ def trajectory_metrics(
         np.count_nonzero(fl.get("self_motion_only", np.zeros(0, bool)))
     )
     m["projected_steps"] = int(np.count_nonzero(fl.get("projected", np.zeros(0, bool))))
+    m["joint_approach_steps"] = int(np.count_nonzero(fl.get("joint_approach", np.zeros(0, bool))))
     m["clean_success"] = bool(success and not m["collision"] and not viol.any())
     m["steps"] = int(T)
     return m

@@ -184,3 +184,45 @@ def test_contact_guard_keeps_the_arm_off_the_trunk() -> None:
     tr = simulate(ch, q0, Targets.from_poses(T1), [], p, np.random.default_rng(2))
     assert tr.metrics["min_clearance_self"] >= 0.0, tr.metrics
     assert tr.metrics["collisions_self"] == 0
+
+
+def test_joint_space_approach_escapes_a_hand_roll_trap() -> None:
+    """Run 20 of the seed-11 batch of 300 slides along the hand-roll limit (th9 ~ -170 deg)
+    near the target and times out without the final approach; with it, the joints move
+    straight to a target configuration, and the run reaches the target cleanly: in the
+    limits, no jump, no contact."""
+    from core.experiments import run_experiments
+
+    ch = mrobot9()
+    out = {}
+    for dist in (0.0, 0.15):
+        (r,) = run_experiments(
+            ch,
+            ScenarioSpec(),
+            AttractorParams(approach_dist=dist),
+            seed=11,
+            total=300,
+            indices=[20],
+            keep_trajectories=True,
+        )
+        out[dist] = r
+    assert out[0.0].classification != "clean_success"
+    r = out[0.15]
+    m = r.metrics
+    assert r.classification == "clean_success", (r.classification, m["final_distance"])
+    assert int(m["joint_approach_steps"]) > 0
+    assert m["configuration_jumps"] == 0 and m["joint_limit_violation_steps"] == 0
+    assert float(m["max_joint_speed"]) <= AttractorParams().max_joint_speed + 1e-9
+    assert r.trajectory is not None
+    q = r.trajectory.joints
+    assert bool(np.all(ch.within_limits(q, tol=1e-9)))
+
+
+def test_approach_params_are_checked() -> None:
+    """The approach parameters are validated like the others."""
+    with pytest.raises(InputError):
+        AttractorParams(approach_dist=-0.1)
+    with pytest.raises(InputError):
+        AttractorParams(approach_speed=0.0)
+    with pytest.raises(InputError):
+        AttractorParams(approach_patience=0.0)
