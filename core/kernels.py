@@ -180,20 +180,16 @@ def _fk_body(
 _fk_one = _jit()(_fk_body)
 
 
-@_jit()
-def _fk_serial(
-    q: Array, revolute: BoolArray, axis: Array, point: Array, home: Array, out: Array
-) -> None:
-    for k in range(q.shape[0]):
-        _fk_one(q, revolute, axis, point, home, out, k)
-
-
-@_jit(parallel=True)
-def _fk_parallel(
+def _fk_rows(
     q: Array, revolute: BoolArray, axis: Array, point: Array, home: Array, out: Array
 ) -> None:
     for k in _prange(q.shape[0]):
         _fk_one(q, revolute, axis, point, home, out, k)
+
+
+# one loop, compiled twice: prange runs serially in the non-parallel compilation
+_fk_serial = _jit()(_fk_rows)
+_fk_parallel = _jit(parallel=True)(_fk_rows)
 
 
 def _chain_arrays(chain: Chain) -> tuple[BoolArray, Array, Array, Array]:
@@ -533,28 +529,7 @@ def _ik_body(
 _ik_one = _jit()(_ik_body)
 
 
-@_jit()
-def _ik_serial(
-    geom: Array,
-    body: bool,
-    beta: Array,
-    gamma: Array,
-    T: Array,
-    alpha: Array,
-    sh: Array,
-    el: Array,
-    wr: Array,
-    q: Array,
-    ok: BoolArray,
-    pe: Array,
-    re: Array,
-) -> None:
-    for k in range(T.shape[0]):
-        _ik_one(geom, body, beta[k], gamma[k], T[k], alpha[k], sh, el, wr, q, ok, pe, re, k)
-
-
-@_jit(parallel=True)
-def _ik_parallel(
+def _ik_rows(
     geom: Array,
     body: bool,
     beta: Array,
@@ -571,6 +546,10 @@ def _ik_parallel(
 ) -> None:
     for k in _prange(T.shape[0]):
         _ik_one(geom, body, beta[k], gamma[k], T[k], alpha[k], sh, el, wr, q, ok, pe, re, k)
+
+
+_ik_serial = _jit()(_ik_rows)
+_ik_parallel = _jit(parallel=True)(_ik_rows)
 
 
 @_jit()
