@@ -798,6 +798,7 @@ class _ClosedForm:
         self.names = chain.joint_names[g.arm_offset :]
         self.prev = None if opts.seeds is None else opts.seeds[:, g.arm_offset :]
         self.compiled = sector_kernel.HAVE_NUMBA and COMPILED
+        self._packed_coef: Array | None = None
 
     def _joints(
         self,
@@ -1204,11 +1205,15 @@ class _ClosedForm:
         )
 
     def _coef(self) -> Array:
-        """Affine coefficients ``(N, 2, 6, 3, 3)`` for the compiled kernel."""
-        a, b = self.affs[1], self.affs[-1]
-        return np.ascontiguousarray(
-            np.stack([np.stack([x.P, x.Q, x.K, x.Cw, x.Aw, x.Bw], axis=1) for x in (a, b)], axis=1)
-        )
+        """Affine coefficients ``(N, 2, 6, 3, 3)`` for the compiled kernels (built once)."""
+        if self._packed_coef is None:
+            a, b = self.affs[1], self.affs[-1]
+            self._packed_coef = np.ascontiguousarray(
+                np.stack(
+                    [np.stack([x.P, x.Q, x.K, x.Cw, x.Aw, x.Bw], axis=1) for x in (a, b)], axis=1
+                )
+            )
+        return self._packed_coef
 
     def _th6(self) -> Array:
         return np.ascontiguousarray(np.stack([self.affs[1].th6, self.affs[-1].th6], axis=1))
