@@ -205,7 +205,8 @@ def main() -> None:
     one = orjson.dumps(ONE_TARGET)
     rows = []
     with server(args.workers) as url:
-        httpx.post(f"{url}/v1/ik", content=one).raise_for_status()
+        # the first call may compile and cache the kernels: give it time
+        httpx.post(f"{url}/v1/ik", content=one, timeout=300).raise_for_status()
         for c in args.connections:
             h = loader(url, "/healthz", None, c, args.duration)
             k = loader(url, "/v1/ik", one, c, args.duration)

@@ -17,10 +17,13 @@ Policies (documented choices):
   30 deg for justin9).
 * with a ``seed``, a free trunk or shoulder angle starts at the seed's instead (clipped to
   its range), for continuity.
-* if the target is unreachable or infeasible at those body angles, the free ones are
+* if the target is unreachable or infeasible at those body angles, it is tried first at
+  the nearest body angles (one free angle moved, :func:`reach_body`) from which its wrist
+  centre is in reach with a margin of :data:`REACH_MARGIN`; then the free angles are
   searched on a grid over their ranges (nearest to the policy first, at most
   :data:`BODY_RETRIES` tries, grid points out of reach skipped) and the first feasible
-  result is taken.
+  result is taken. A wrist centre clearly out of reach at the policy's angles goes to the
+  first of these tries at once, so when every try fails, its result is the one there.
 * alpha: ``max_margin`` (default) is the centre of the widest arc in which one branch meets
   every constraint (alpha = 0, elbow down, when a whole circle is free); ``nearest`` the
   feasible alpha nearest to the seed's alpha; ``preferred`` the feasible alpha nearest to
@@ -67,7 +70,7 @@ from core.redundancy import (
     obstacle_boundaries,
     obstacle_clearance,
 )
-from core.se3 import rotation_angle
+from core.se3 import rotation_angle, row_norms
 
 __all__ = [
     "TOLERANCES",
@@ -214,13 +217,20 @@ class IKBatch:
             self.solver,
         )
 
-    def replace_rows(self, parts: Sequence[tuple[NDArray[np.intp], IKBatch]]) -> IKBatch:
-        """A copy with the rows ``idx`` of each part replaced by that part's rows."""
+    def replace_rows(
+        self, parts: Sequence[tuple[NDArray[np.intp], IKBatch]], *, in_place: bool = False
+    ) -> IKBatch:
+        """A batch with the rows ``idx`` of each part replaced by that part's rows.
+
+        With ``in_place``, the solution and arc arrays of this batch are written where the
+        parts fit in them (for a batch that no one else holds: it changes); otherwise, and
+        for the per-target vectors, copies."""
         if not parts:
             return self
         if len(parts) == 1:
-            return _replace(self, *parts[0])
-        return _replace(self, np.concatenate([i for i, _ in parts]), _concat([p for _, p in parts]))
+            return _replace(self, *parts[0], in_place)
+        idx = np.concatenate([i for i, _ in parts])
+        return _replace(self, idx, _concat([p for _, p in parts]), in_place)
 
 
 def _concat(batches: Sequence[IKBatch]) -> IKBatch:
@@ -251,11 +261,7 @@ def _concat(batches: Sequence[IKBatch]) -> IKBatch:
         for b in batches:
             a = dict(b.forbidden).get(k)
             n = len(b)
-            sets.append(
-                a
-                if a is not None
-                else ArcSet(np.full((n, 1), np.nan), np.full((n, 1), np.nan), np.zeros(n, np.int64))
-            )
+            sets.append(a if a is not None else _no_arcs(n, 1))
         forbidden.append((k, arcs(sets, RF, False)))
     return IKBatch(
         np.concatenate([b.status for b in batches]),
@@ -290,23 +296,28 @@ def _pad_last(a: Array, size: int, fill: float) -> Array:
     return np.concatenate([a, pad], axis=-1)
 
 
-def _put_arcs(dst: ArcSet, idx: NDArray[np.intp], src: ArcSet) -> ArcSet:
+def _put_arcs(dst: ArcSet, idx: NDArray[np.intp], src: ArcSet, in_place: bool = False) -> ArcSet:
     R = max(dst.lo.shape[-1], src.lo.shape[-1])
-    lo, hi = _pad_last(dst.lo, R, np.nan).copy(), _pad_last(dst.hi, R, np.nan).copy()
+    if in_place and dst.lo.shape[-1] == R:
+        lo, hi, cnt = dst.lo, dst.hi, dst.count
+    else:
+        lo, hi = _pad_last(dst.lo, R, np.nan).copy(), _pad_last(dst.hi, R, np.nan).copy()
+        cnt = dst.count.copy()
     lo[idx] = _pad_last(src.lo, R, np.nan)
     hi[idx] = _pad_last(src.hi, R, np.nan)
-    cnt = dst.count.copy()
     cnt[idx] = src.count
     return ArcSet(lo, hi, cnt)
 
 
-def _replace(b: IKBatch, idx: NDArray[np.intp], p: IKBatch) -> IKBatch:
+def _replace(b: IKBatch, idx: NDArray[np.intp], p: IKBatch, in_place: bool = False) -> IKBatch:
     S = max(b.joints.shape[1], p.joints.shape[1])
 
     def put(dst: NDArray[Any], src: NDArray[Any], fill: float, axis_len: int = S) -> NDArray[Any]:
-        shape = (dst.shape[0], axis_len, *dst.shape[2:])
-        out = np.full(shape, fill, dtype=dst.dtype)
-        out[:, : dst.shape[1]] = dst
+        if in_place and dst.shape[1] == axis_len:
+            out = dst
+        else:
+            out = np.full((dst.shape[0], axis_len, *dst.shape[2:]), fill, dtype=dst.dtype)
+            out[:, : dst.shape[1]] = dst
         out[idx] = fill
         out[idx, : src.shape[1]] = src
         return out
@@ -321,7 +332,10 @@ def _replace(b: IKBatch, idx: NDArray[np.intp], p: IKBatch) -> IKBatch:
     count = b.count.copy()
     count[idx] = p.count
     sf = _put_arcs(
-        _pad_solution_arcs(b.solution_feasible, S), idx, _pad_solution_arcs(p.solution_feasible, S)
+        _pad_solution_arcs(b.solution_feasible, S),
+        idx,
+        _pad_solution_arcs(p.solution_feasible, S),
+        in_place,
     )
     forb = dict(b.forbidden)
     R = max(
@@ -330,20 +344,10 @@ def _replace(b: IKBatch, idx: NDArray[np.intp], p: IKBatch) -> IKBatch:
     keys = list(forb) + [k for k, _ in p.forbidden if k not in forb]
     new_forb = []
     pf = dict(p.forbidden)
-    N = len(b)
     for k in keys:
-        base = forb.get(
-            k, ArcSet(np.full((N, R), np.nan), np.full((N, R), np.nan), np.zeros(N, np.int64))
-        )
-        part = pf.get(
-            k,
-            ArcSet(
-                np.full((idx.size, R), np.nan),
-                np.full((idx.size, R), np.nan),
-                np.zeros(idx.size, np.int64),
-            ),
-        )
-        new_forb.append((k, _put_arcs(base, idx, part)))
+        base = forb[k] if k in forb else _no_arcs(len(b), R)
+        part = pf[k] if k in pf else _no_arcs(idx.size, R)
+        new_forb.append((k, _put_arcs(base, idx, part, in_place)))
     return IKBatch(
         status,
         msg,
@@ -356,10 +360,15 @@ def _replace(b: IKBatch, idx: NDArray[np.intp], p: IKBatch) -> IKBatch:
         put(b.orientation_error, p.orientation_error, np.nan),
         count,
         sf,
-        _put_arcs(b.feasible, idx, p.feasible),
+        _put_arcs(b.feasible, idx, p.feasible, in_place),
         new_forb,
         b.solver,
     )
+
+
+def _no_arcs(N: int, R: int) -> ArcSet:
+    """An arc set of N empty rows of width R."""
+    return ArcSet(np.full((N, R), np.nan), np.full((N, R), np.nan), np.zeros(N, np.int64))
 
 
 def _pad_solution_arcs(a: ArcSet, S: int) -> ArcSet:
@@ -644,9 +653,27 @@ def solve_batch(
         wrist_bend,
     )
     beta, gamma = body_policy(g, chain, targets, tr, sh, seeds)
-    batch = _ClosedForm(chain, g, targets, beta, gamma, opts).run()
-    if g.body and (tr is None or sh is None) and batch.status.any():
-        batch = _retry_body(chain, g, targets, beta, gamma, tr is None, sh is None, opts, batch)
+    free = g.body and (tr is None or sh is None)
+    b_run, g_run, moved = beta, gamma, None
+    if free:
+        # a wrist centre out of reach at the policy's angles would fail there and go to the
+        # retry, whose first try is reach_body: solve it there at once
+        wrist = targets.position - g.lh * targets.hand
+        out = _out_of_reach(g, wrist, beta, gamma)
+        if out.any():
+            i = np.flatnonzero(out)
+            b1, g1, found = reach_body(
+                g, chain.limits, wrist[i], beta[i], gamma[i], tr is None, sh is None
+            )
+            moved = np.zeros(N, dtype=bool)
+            moved[i] = found
+            b_run, g_run = beta.copy(), gamma.copy()
+            b_run[i], g_run[i] = b1, g1
+    batch = _ClosedForm(chain, g, targets, b_run, g_run, opts).run()
+    if free and batch.status.any():
+        batch = _retry_body(
+            chain, g, targets, beta, gamma, tr is None, sh is None, opts, batch, moved
+        )
     return batch
 
 
@@ -802,6 +829,94 @@ BODY_RETRIES = 40
 """How many other (trunk, shoulder) grid points a failed target is tried with at most."""
 BODY_GRID = (19, 7)
 """Trunk x shoulder grid of the body retry (over each joint's range)."""
+REACH_MARGIN = 0.02
+"""Fraction of the reach range ``lu + lf - |lu - lf|`` that the first body retry keeps the
+wrist centre inside each of its reach bounds."""
+
+
+def reach_angle(
+    g: ArmGeometry, lim: Array, wrist: Array, beta: Array, gamma: Array, joint: int
+) -> tuple[Array, NDArray[np.bool_]]:
+    """The trunk (``joint`` 0) or shoulder (1) angle ``(N,)`` [rad] nearest the given one,
+    the other body angle held, from which the wrist centre ``wrist (N, 3)`` [m, in S] is in
+    reach with margin; and per row whether such an angle exists in the joint's limits
+    ``lim[joint]`` and differs from the given one (rows already in reach with margin get
+    ``False``).
+
+    Along either angle the squared shoulder-to-wrist distance is a sinusoid
+    ``A + P cos t + Q sin t`` (the shoulder centre moves on a circle), identified here from
+    three angles, so the angles at which the distance lies in ``[|lu-lf| + m, lu+lf - m]``
+    (``m`` is :data:`REACH_MARGIN` of that range) are two arcs in closed form.
+    """
+    t0 = beta if joint == 0 else gamma
+
+    def dist2(t: float) -> Array:
+        tt = np.full_like(t0, t)
+        p = shoulder_frame(g, tt, gamma)[1] if joint == 0 else shoulder_frame(g, beta, tt)[1]
+        return np.einsum("ij,ij->i", wrist - p, wrist - p)
+
+    f0, f1, f2 = dist2(0.0), dist2(0.5 * np.pi), dist2(np.pi)
+    A, P = 0.5 * (f0 + f2), 0.5 * (f0 - f2)
+    R, phi = np.hypot(P, f1 - A), np.arctan2(f1 - A, P)
+    r_hi, r_lo = g.lu + g.lf, abs(g.lu - g.lf)
+    m = REACH_MARGIN * (r_hi - r_lo)
+    lo2, hi2 = (r_lo + m) ** 2, (r_hi - m) ** 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a_far = np.arccos(np.clip((lo2 - A) / R, -1.0, 1.0))  # cos(t - phi) >= (lo2 - A) / R
+        a_near = np.arccos(np.clip((hi2 - A) / R, -1.0, 1.0))  # cos(t - phi) <= (hi2 - A) / R
+    # the band is phi + [a_near, a_far] and phi - [a_far, a_near]; its point nearest t0
+    # inside [L, U] is an arc end (some 2 pi copy of it) or a range bound
+    L, U = lim[joint]
+    ends = phi[:, None] + np.stack([a_near, a_far, -a_near, -a_far], axis=1)
+    ends = t0[:, None] + np.mod(ends - t0[:, None] + np.pi, TWO_PI) - np.pi
+    bounds = np.broadcast_to(np.array([L, U]), (len(t0), 2))
+    cand = np.concatenate([ends, ends - TWO_PI, ends + TWO_PI, bounds], axis=1)
+    f = A[:, None] + R[:, None] * np.cos(cand - phi[:, None])
+    slack = 1e-9 * hi2
+    ok = (cand >= L) & (cand <= U) & (f >= lo2 - slack) & (f <= hi2 + slack)
+    cost = np.where(ok, np.abs(cand - t0[:, None]), np.inf)
+    k = np.argmin(cost, axis=1)
+    rows = np.arange(len(t0))
+    f_t0 = A + R * np.cos(t0 - phi)
+    found = np.isfinite(cost[rows, k]) & ~((f_t0 >= lo2) & (f_t0 <= hi2))
+    return np.where(found, cand[rows, k], t0), found
+
+
+def reach_body(
+    g: ArmGeometry,
+    lim: Array,
+    wrist: Array,
+    beta: Array,
+    gamma: Array,
+    free_trunk: bool,
+    free_shoulder: bool,
+) -> tuple[Array, Array, NDArray[np.bool_]]:
+    """The first body retry: per row, the cheaper of :func:`reach_angle` for each free body
+    angle (cost ``|change| / range``, as on the grid). Returns ``(beta, gamma, found)``
+    ``(N,)``, the angles unchanged where nothing was found."""
+    b1, g1 = beta.copy(), gamma.copy()
+    best = np.full(len(beta), np.inf)
+    for joint, free in ((0, free_trunk), (1, free_shoulder)):
+        if not free:
+            continue
+        t, found = reach_angle(g, lim, wrist, beta, gamma, joint)
+        span = max(lim[joint, 1] - lim[joint, 0], 1e-9)
+        cost = np.where(found, np.abs(t - (beta, gamma)[joint]) / span, np.inf)
+        take = cost < best
+        best = np.where(take, cost, best)
+        if joint == 0:
+            b1 = np.where(take, t, b1)
+        else:
+            g1 = np.where(take, t, g1)
+    return b1, g1, np.isfinite(best)
+
+
+def _out_of_reach(g: ArmGeometry, wrist: Array, beta: Array, gamma: Array) -> NDArray[np.bool_]:
+    """Rows ``(N,)`` whose wrist centre is clearly out of reach at these body angles (by more
+    than a relative 1e-9, so that no row the closed form would reach is counted)."""
+    d = row_norms(wrist - shoulder_frame(g, beta, gamma)[1])
+    r_hi, r_lo = g.lu + g.lf, abs(g.lu - g.lf)
+    return (d > r_hi * (1.0 + 1e-9)) | (d < r_lo * (1.0 - 1e-9))
 
 
 def _retry_body(
@@ -814,6 +929,7 @@ def _retry_body(
     free_shoulder: bool,
     opts: _Options,
     batch: IKBatch,
+    moved: NDArray[np.bool_] | None = None,
 ) -> IKBatch:
     """Re-solve failed rows with other body angles, nearest to the policy first.
 
@@ -867,7 +983,23 @@ def _retry_body(
         order = np.argsort(cost, axis=1, kind="stable")
         ncand = np.sum(reachable, axis=1)
     parts: list[tuple[NDArray[np.intp], IKBatch]] = []
-    rows = np.arange(P)
+    # first the nearest body angles (one of them moved) with the wrist centre well in reach,
+    # unless the first pass ran there already; then the grid
+    b1, g1, first = reach_body(
+        g, lim, wrist, beta[pending], gamma[pending], free_trunk, free_shoulder
+    )
+    if moved is not None:
+        first &= ~moved[pending]
+    solved = np.zeros(P, dtype=bool)
+    rows = np.flatnonzero(first)
+    if rows.size:
+        idx = pending[rows]
+        sub = _ClosedForm(chain, g, targets.rows(idx), b1[rows], g1[rows], opts.rows(idx)).run()
+        good = sub.status == 0
+        if np.any(good):
+            parts.append((idx[good], sub.take(np.flatnonzero(good))))
+        solved[rows[good]] = True
+    rows = np.flatnonzero(~solved)
     for rank in range(min(BODY_RETRIES, bb.size)):
         rows = rows[ncand[rows] > rank]
         if not rows.size:
@@ -879,7 +1011,8 @@ def _retry_body(
         if np.any(good):
             parts.append((idx[good], sub.take(np.flatnonzero(good))))
         rows = rows[~good]
-    return batch.replace_rows(parts)
+    # the batch is the first pass's, which only solve_batch holds
+    return batch.replace_rows(parts, in_place=True)
 
 
 class _ClosedForm:

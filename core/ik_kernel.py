@@ -53,6 +53,11 @@ Array = NDArray[np.float64]
 # policy modes
 MODE_MARGIN, MODE_FIXED, MODE_TARGET = 0, 1, 2
 
+FINISH_PARALLEL_MIN_ROWS = 64
+"""The second pass costs about 12 us per target in reach, so it is worth its threads from
+far fewer rows than :data:`core.sector_kernel.PARALLEL_MIN_ROWS` (on 2 cores: 0.85 ms
+serial, 0.43 ms threaded for 64 rows)."""
+
 
 @_njit()
 def _mat_ry_rz(c1: float, s1: float, c2: float, s2: float, out: Any) -> None:
@@ -825,7 +830,7 @@ def finish(**kw: Any) -> dict[str, Any]:
     N = kw["coef"].shape[0]
     S = 8 if kw["all_branches"] else 1
     R = 13 + kw["obs_roots"].shape[1] * kw["obs_roots"].shape[2] // 2 + 1
-    kern: Any = _finish_par if N >= PARALLEL_MIN_ROWS else _finish_ser
+    kern: Any = _finish_par if N >= FINISH_PARALLEL_MIN_ROWS else _finish_ser
     res = kern(*(kw[k] for k in FINISH_INPUTS), S, R)
     return dict(zip(FINISH_OUTPUTS, res, strict=True))
 

@@ -8,7 +8,7 @@ import pytest
 from core.arm import alpha_of, arm_geometry, circle, shoulder_frame, solve_arm
 from core.errors import InputError
 from core.fk import fk
-from core.ik import solve, solve_batch
+from core.ik import REACH_MARGIN, body_policy, reach_angle, reach_body, solve, solve_batch
 from core.ik_types import ALL_BRANCHES, IKStatus, Targets
 from core.presets import ArmLengths, justin9, mrobot7, mrobot9
 from core.se3 import wrap
@@ -475,3 +475,113 @@ def test_solve_arm_matches_public_solver():
     ok = (b.status == 0) & (np.abs(np.sin(s.q[:, 1])) > 1e-6) & (np.abs(np.sin(s.q[:, 5])) > 1e-6)
     J = b.joints[np.arange(300), k][:, 2:]
     assert np.abs(wrap(J[ok] - s.q[ok])).max() < 1e-9
+
+
+@pytest.mark.parametrize("joint", [0, 1])
+def test_reach_angle_is_the_nearest_angle_in_reach_with_margin(joint):
+    """reach_angle's angle puts the wrist centre in the margin band, inside the limits, and
+    no angle nearer the given one does (checked on a fine grid of the joint's range)."""
+    chain = mrobot9()
+    g = arm_geometry(chain)
+    lim = chain.limits
+    rng = np.random.default_rng(3)
+    N = 400
+    beta = rng.uniform(lim[0, 0], lim[0, 1], N)
+    gamma = rng.uniform(lim[1, 0], lim[1, 1], N)
+    wrist = rng.uniform([-0.9, -0.9, -0.5], [0.9, 0.9, 1.3], (N, 3))
+    t, found = reach_angle(g, lim, wrist, beta, gamma, joint)
+    r_hi, r_lo = g.lu + g.lf, abs(g.lu - g.lf)
+    m = REACH_MARGIN * (r_hi - r_lo)
+
+    def dist(b, gm):
+        return np.linalg.norm(wrist[:, None] - shoulder_frame(g, b, gm)[1], axis=-1)
+
+    grid = np.linspace(lim[joint, 0], lim[joint, 1], 20001)
+    d = dist(grid[None], gamma[:, None]) if joint == 0 else dist(beta[:, None], grid[None])
+    band = (d >= r_lo + m) & (d <= r_hi - m)
+    t0 = (beta, gamma)[joint]
+    d0 = dist(beta[:, None], gamma[:, None])[:, 0]
+    in_band0 = (d0 >= r_lo + m) & (d0 <= r_hi - m)
+    assert found.any() and (~found).any()
+    step = grid[1] - grid[0]
+    for i in range(N):
+        if in_band0[i]:
+            assert not found[i] and t[i] == t0[i]
+            continue
+        if not band[i].any():
+            assert not found[i]
+            continue
+        assert found[i]
+        b, gm = (t[i], gamma[i]) if joint == 0 else (beta[i], t[i])
+        di = dist(np.array([b]), np.array([gm]))[i, 0]
+        assert r_lo + m - 1e-9 <= di <= r_hi - m + 1e-9
+        assert lim[joint, 0] <= t[i] <= lim[joint, 1]
+        nearest = np.abs(grid[band[i]] - t0[i]).min()
+        assert abs(t[i] - t0[i]) <= nearest + step
+
+
+def test_out_of_reach_at_the_policy_solves_at_the_nearest_angles_in_reach():
+    """A wrist centre out of reach at the policy's body angles is solved, in the first pass,
+    exactly as at the body angles of reach_body given explicitly; rows the policy reaches
+    are solved at the policy's angles."""
+    chain = mrobot9()
+    g = arm_geometry(chain)
+    rng = np.random.default_rng(8)
+    lo, hi = chain.limits[:, 0], chain.limits[:, 1]
+    q = rng.uniform(lo + 0.2 * (hi - lo), hi - 0.2 * (hi - lo), (600, 9))
+    t = Targets.from_poses(fk(chain, q))
+    got = solve_batch(chain, t)
+    beta, gamma = body_policy(g, chain, t, None, None)
+    wrist = t.position - g.lh * t.hand
+    d = np.linalg.norm(wrist - shoulder_frame(g, beta, gamma)[1], axis=1)
+    out = d > g.lu + g.lf
+    b1, g1, found = reach_body(g, chain.limits, wrist, beta, gamma, True, True)
+    moved = out & found
+    assert moved.sum() > 100
+    at = solve_batch(chain, t.rows(np.flatnonzero(moved)), trunk=b1[moved], shoulder=g1[moved])
+    ok = at.status == 0
+    assert ok.mean() > 0.9
+    rows = np.flatnonzero(moved)[ok]
+    np.testing.assert_array_equal(got.trunk[rows], b1[rows])
+    np.testing.assert_array_equal(got.shoulder[rows], g1[rows])
+    np.testing.assert_array_equal(got.joints[rows], at.joints[ok])
+    kept = ~out & (got.status == 0)
+    kept &= (got.trunk == beta) & (got.shoulder == gamma)
+    assert kept.sum() > 200
+    # every answer is still verified and within the limits
+    sol = got.status == 0
+    assert sol.mean() > 0.99
+    J = got.joints[sol, 0]
+    assert np.abs(fk(chain, J)[:, :3, 3] - t.position[sol]).max() < 1e-12
+    assert np.all(chain.within_limits(J, tol=1e-9))
+
+
+def test_replace_rows_in_place_equals_the_copy_and_the_copy_keeps_the_original():
+    """replace_rows(in_place=True) gives the batch the copy gives; the copy leaves the
+    original batch as it was."""
+    chain = mrobot9()
+    rng = np.random.default_rng(2)
+    q = rng.uniform(chain.limits[:, 0], chain.limits[:, 1], (60, 9))
+    t = Targets.from_poses(fk(chain, q))
+    idx = np.array([3, 10, 11, 40])
+
+    def first():
+        return solve_batch(chain, t, trunk=0.0, shoulder=0.0, branches="all")
+
+    def rows(b, i):
+        r = b.result(i)
+        sols = [(s.joints.tolist(), s.alpha, s.branch, s.alpha_feasible) for s in r.solutions]
+        return (r.status, sols, r.alpha_feasible, r.alpha_forbidden, r.message, r.trunk)
+
+    part = solve_batch(chain, t.rows(idx), trunk=q[idx, 0], shoulder=q[idx, 1], branches="all")
+    assert part.joints.shape[1] == 8 and np.all(part.status == 0)
+    base = first()
+    before = [rows(base, i) for i in range(60)]
+    copied = base.replace_rows([(idx, part)])
+    assert [rows(base, i) for i in range(60)] == before
+    in_place = first().replace_rows([(idx, part)], in_place=True)
+    assert [rows(copied, i) for i in range(60)] == [rows(in_place, i) for i in range(60)]
+    assert [rows(copied, i) for i in idx] == [rows(part, i) for i in range(4)]
+    assert [rows(copied, i) for i in range(60) if i not in idx] == [
+        before[i] for i in range(60) if i not in idx
+    ]
