@@ -22,8 +22,10 @@ Policies (documented choices):
   centre is in reach with a margin of :data:`REACH_MARGIN`; then the free angles are
   searched on a grid over their ranges (nearest to the policy first, at most
   :data:`BODY_RETRIES` tries, grid points out of reach skipped) and the first feasible
-  result is taken. A wrist centre clearly out of reach at the policy's angles goes to the
-  first of these tries at once, so when every try fails, its result is the one there.
+  result is taken. When every try fails, the answer is the first try's (if there was one:
+  the wrist centre can be put in reach) or else the policy's. Batches of
+  :data:`REACH_FIRST_MIN_ROWS` or more solve the first try of a wrist centre clearly out
+  of reach at the policy in their first pass; the answers are the same.
 * alpha: ``max_margin`` (default) is the centre of the widest arc in which one branch meets
   every constraint (alpha = 0, elbow down, when a whole circle is free); ``nearest`` the
   feasible alpha nearest to the seed's alpha; ``preferred`` the feasible alpha nearest to
@@ -655,9 +657,9 @@ def solve_batch(
     beta, gamma = body_policy(g, chain, targets, tr, sh, seeds)
     free = g.body and (tr is None or sh is None)
     b_run, g_run, moved = beta, gamma, None
-    if free:
+    if free and N >= REACH_FIRST_MIN_ROWS:
         # a wrist centre out of reach at the policy's angles would fail there and go to the
-        # retry, whose first try is reach_body: solve it there at once
+        # retry, whose first try is reach_body: solve it there at once (the same answer)
         wrist = targets.position - g.lh * targets.hand
         out = _out_of_reach(g, wrist, beta, gamma)
         if out.any():
@@ -832,6 +834,10 @@ BODY_GRID = (19, 7)
 REACH_MARGIN = 0.02
 """Fraction of the reach range ``lu + lf - |lu - lf|`` that the first body retry keeps the
 wrist centre inside each of its reach bounds."""
+REACH_FIRST_MIN_ROWS = 64
+"""Batches from this size solve the first body retry of the rows out of reach at the
+policy in the first pass (one kernel run fewer); smaller ones leave it to the retry, where
+it costs less than the check. Either way gives the same answer."""
 
 
 def reach_angle(
@@ -992,6 +998,7 @@ def _retry_body(
         first &= ~moved[pending]
     solved = np.zeros(P, dtype=bool)
     rows = np.flatnonzero(first)
+    first_try: tuple[NDArray[np.intp], IKBatch] | None = None
     if rows.size:
         idx = pending[rows]
         sub = _ClosedForm(chain, g, targets.rows(idx), b1[rows], g1[rows], opts.rows(idx)).run()
@@ -999,6 +1006,7 @@ def _retry_body(
         if np.any(good):
             parts.append((idx[good], sub.take(np.flatnonzero(good))))
         solved[rows[good]] = True
+        first_try = (rows, sub)
     rows = np.flatnonzero(~solved)
     for rank in range(min(BODY_RETRIES, bb.size)):
         rows = rows[ncand[rows] > rank]
@@ -1010,7 +1018,15 @@ def _retry_body(
         good = sub.status == 0
         if np.any(good):
             parts.append((idx[good], sub.take(np.flatnonzero(good))))
+        solved[rows[good]] = True
         rows = rows[~good]
+    if first_try is not None:
+        # where every try fails, the answer is the first try's, as when the first pass
+        # made it (see solve_batch)
+        tried, sub = first_try
+        failed = np.flatnonzero(~solved[tried])
+        if failed.size:
+            parts.append((pending[tried[failed]], sub.take(failed)))
     # the batch is the first pass's, which only solve_batch holds
     return batch.replace_rows(parts, in_place=True)
 

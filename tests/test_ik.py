@@ -11,7 +11,7 @@ from core.fk import fk
 from core.ik import REACH_MARGIN, body_policy, reach_angle, reach_body, solve, solve_batch
 from core.ik_types import ALL_BRANCHES, IKStatus, Targets
 from core.presets import ArmLengths, justin9, mrobot7, mrobot9
-from core.se3 import wrap
+from core.se3 import quat_from_matrix, wrap
 from tests.robots import wide9
 
 D = np.pi / 180
@@ -585,3 +585,37 @@ def test_replace_rows_in_place_equals_the_copy_and_the_copy_keeps_the_original()
     assert [rows(copied, i) for i in range(60) if i not in idx] == [
         before[i] for i in range(60) if i not in idx
     ]
+
+
+def test_a_batch_answers_each_target_as_alone_with_free_body_angles():
+    """With the body angles left to the service, a batch (which solves the first body retry
+    of rows out of reach in its first pass) gives each target the answer it gets alone,
+    also where every try fails and the answer is the first retry's."""
+    chain = mrobot9()
+    rng = np.random.default_rng(21)
+    q = rng.uniform(chain.limits[:, 0], chain.limits[:, 1], (60, 9))
+    T = fk(chain, q)
+    # random poses: many of them infeasible whatever the body angles
+    quat = rng.normal(size=(60, 4))
+    pos = rng.uniform([-0.8, -0.8, -0.3], [0.8, 0.8, 1.2], (60, 3))
+    t = Targets.from_position_quat(
+        np.concatenate([T[:, :3, 3], pos]),
+        np.concatenate(
+            [quat_from_matrix(T[:, :3, :3]), quat / np.linalg.norm(quat, axis=1)[:, None]]
+        ),
+    )
+    g = arm_geometry(chain)
+    beta, gamma = body_policy(g, chain, t, None, None)
+    batch = solve_batch(chain, t)
+    moved_failed = (batch.status != 0) & ((batch.trunk != beta) | (batch.shoulder != gamma))
+    assert moved_failed.any() and (batch.status == 0).sum() > 60
+    for i in range(len(t)):
+        alone = solve_batch(chain, t.rows(np.array([i])))
+        assert alone.results()[0].status == batch.result(i).status
+        assert alone.message == [batch.message[i]]
+        np.testing.assert_array_equal(alone.trunk, batch.trunk[i : i + 1])
+        np.testing.assert_array_equal(alone.shoulder, batch.shoulder[i : i + 1])
+        k = int(batch.count[i])
+        np.testing.assert_array_equal(alone.joints[0, :k], batch.joints[i, :k])
+        assert alone.result(0).alpha_forbidden == batch.result(i).alpha_forbidden
+        assert alone.result(0).alpha_feasible == batch.result(i).alpha_feasible
