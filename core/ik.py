@@ -81,9 +81,11 @@ __all__ = [
     "BranchStep",
     "IKBatch",
     "body_policy",
+    "position_tolerance",
     "solve",
     "solve_batch",
     "solve_branch",
+    "tolerances",
 ]
 
 AlphaPolicy = Literal["max_margin", "nearest", "preferred"]
@@ -98,7 +100,31 @@ TOLERANCES: dict[str, float] = {
     "limit_rad": 1e-9,
     "obstacle_boundary_rad": 1e-11,
 }
-"""Tolerances of the closed-form solver (reported as provenance)."""
+"""Tolerances of the closed-form solver (reported as provenance). The FK check's position
+tolerance grows with arms longer than 1 m (:func:`position_tolerance`)."""
+
+
+def position_tolerance(g: ArmGeometry) -> float:
+    """The FK check's position tolerance [m] for an arm: ``verify_position_m`` per metre of
+    its stretched shoulder-to-tool length ``lu + lf + lh``, and never less than
+    ``verify_position_m``.
+
+    The check is relative because the solution's error is: an elbow with
+    |sin th6| < :data:`core.arm.SINGULAR_SIN` is solved as singular, which moves the tool by
+    up to about ``SINGULAR_SIN`` times that length.
+    """
+    return TOLERANCES["verify_position_m"] * max(1.0, g.lu + g.lf + g.lh)
+
+
+def tolerances(chain: Chain) -> dict[str, float]:
+    """:data:`TOLERANCES` as they apply to ``chain`` (its position tolerance for a closed-form
+    arm), for provenance."""
+    out = dict(TOLERANCES)
+    g = arm_geometry(chain)
+    if g is not None:
+        out["verify_position_m"] = position_tolerance(g)
+    return out
+
 
 COMPILED = True
 """Use the compiled arc classification (:mod:`core.sector_kernel`) when numba is installed;
@@ -1226,7 +1252,7 @@ class _ClosedForm:
             obs_data=np.ascontiguousarray(data, dtype=f64),
             radii=const["radii"],
             obs_margin=float(OBSTACLE_MARGIN),
-            pos_tol=TOLERANCES["verify_position_m"],
+            pos_tol=position_tolerance(g),
             rot_tol=TOLERANCES["verify_orientation_rad"],
         )
         sol_feas = ArcSet(out["sol_lo"], out["sol_hi"], out["sol_cnt"])
@@ -1352,7 +1378,7 @@ class _ClosedForm:
                 Jall[r_, k_] = self._full(br, sol_alpha[r_, k_], rows=r_)
         valid = slots >= 0
         ep, er = _verify_batch(g, Jall, t)
-        valid &= ep <= TOLERANCES["verify_position_m"]
+        valid &= ep <= position_tolerance(g)
         valid &= er <= TOLERANCES["verify_orientation_rad"]
         valid &= self.chain.within_limits(Jall, tol=tol)
         valid &= _inside(Jall[..., g.arm_offset + 5], self.lim[5, 0], self.lim[5, 1], tol)

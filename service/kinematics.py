@@ -38,13 +38,6 @@ __all__ = [
 
 FK_SOLVER = "product_of_exponentials"
 
-_FALLBACK_TOLERANCES = {
-    "position": 1e-9,
-    "orientation": 1e-9,
-    "reachability": 1e-12,
-    "singular": 1e-10,
-}
-
 
 @contextmanager
 def collector_paused() -> Iterator[None]:
@@ -71,12 +64,9 @@ def decode_json(body: bytes) -> Any:
         raise BodyDecodeError(exc.msg, exc.pos) from None
 
 
-def ik_tolerances() -> dict[str, float]:
-    """The tolerances of :mod:`core.ik` (``core.ik.TOLERANCES`` when it defines them)."""
-    tol = getattr(core_ik, "TOLERANCES", None)
-    if isinstance(tol, dict):
-        return {str(k): float(v) for k, v in tol.items()}
-    return dict(_FALLBACK_TOLERANCES)
+def ik_tolerances(chain: Chain) -> dict[str, float]:
+    """The tolerances of :mod:`core.ik` as they apply to ``chain``."""
+    return core_ik.tolerances(chain)
 
 
 def _provenance(
@@ -156,7 +146,7 @@ def run_ik(plan: IKPlan) -> dict[str, Any]:
         solver = "+".join(sorted({r.solver for r in results})) or "numerical"
     return {
         "results": wire,
-        "provenance": _provenance(call.chain, plan.catalog, solver, ik_tolerances()),
+        "provenance": _provenance(call.chain, plan.catalog, solver, ik_tolerances(call.chain)),
     }
 
 

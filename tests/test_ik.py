@@ -8,7 +8,16 @@ import pytest
 from core.arm import alpha_of, arm_geometry, circle, shoulder_frame, solve_arm
 from core.errors import InputError
 from core.fk import fk
-from core.ik import REACH_MARGIN, body_policy, reach_angle, reach_body, solve, solve_batch
+from core.ik import (
+    REACH_MARGIN,
+    body_policy,
+    position_tolerance,
+    reach_angle,
+    reach_body,
+    solve,
+    solve_batch,
+    tolerances,
+)
 from core.ik_types import ALL_BRANCHES, IKStatus, Targets
 from core.presets import ArmLengths, justin9, mrobot7, mrobot9
 from core.se3 import quat_from_matrix, wrap
@@ -619,3 +628,27 @@ def test_a_batch_answers_each_target_as_alone_with_free_body_angles():
         np.testing.assert_array_equal(alone.joints[0, :k], batch.joints[i, :k])
         assert alone.result(0).alpha_forbidden == batch.result(i).alpha_forbidden
         assert alone.result(0).alpha_feasible == batch.result(i).alpha_feasible
+
+
+@pytest.mark.parametrize("scale", [1.0, 100.0, 1000.0])
+def test_a_nearly_straight_elbow_at_a_singular_shoulder_solves_at_any_scale(scale):
+    """|sin th6| under SINGULAR_SIN is solved as singular, a tool error up to about
+    SINGULAR_SIN times the arm: the FK check's tolerance is relative to the arm's length
+    for arms over 1 m, so such targets stay solvable on a 100 m arm (they were infeasible,
+    "no solution passed the forward-kinematics check", with an absolute 1e-9 m)."""
+    base = ArmLengths()
+    lengths = ArmLengths(*(getattr(base, f) * scale for f in ("l0", "l1", "l23", "lu", "lf", "lh")))
+    chain = wide9(lengths)
+    g = arm_geometry(chain)
+    rng = np.random.default_rng(5)
+    q = rng.uniform(-np.pi, np.pi, (300, 9))
+    q[:, 3] = 0.0
+    q[:, 5] = 1e-10
+    t = Targets.from_poses(fk(chain, q))
+    b = solve_batch(chain, t, trunk=q[:, 0], shoulder=q[:, 1], wrist_bend=None)
+    assert np.all(b.status == 0), b.message[int(np.argmax(b.status != 0))]
+    tol = position_tolerance(g)
+    assert tol == 1e-9 * max(1.0, g.lu + g.lf + g.lh) == tolerances(chain)["verify_position_m"]
+    assert b.position_error[:, 0].max() <= tol
+    assert b.position_error[:, 0].max() <= 2e-10 * (g.lu + g.lf + g.lh)
+    assert tolerances(mrobot9())["verify_position_m"] == 1e-9
