@@ -425,6 +425,9 @@ def ik_results(results: Sequence[IKResult]) -> list[dict[str, Any]]:
     ]
 
 
+_FEW_ROWS = 4
+
+
 def ik_results_batch(batch: IKBatch) -> list[dict[str, Any]]:
     """The same wire results as :func:`ik_results`, built straight from the arrays of a
     closed-form :class:`~core.ik.IKBatch` (no per-solution objects; NaN becomes null)."""
@@ -447,9 +450,11 @@ def ik_results_batch(batch: IKBatch) -> list[dict[str, Any]]:
     for source, arcs in batch.forbidden:
         counts = arcs.count.tolist()
         rows = [i for i, c in enumerate(counts) if c]
-        if not rows:
-            continue
-        lo, hi = arcs.lo[rows].tolist(), arcs.hi[rows].tolist()
+        if len(rows) > _FEW_ROWS:  # one gather for the rows that have arcs
+            lo, hi = arcs.lo[rows].tolist(), arcs.hi[rows].tolist()
+        else:  # a few rows: plain slices cost less than the gather
+            lo = [arcs.lo[i, : counts[i]].tolist() for i in rows]
+            hi = [arcs.hi[i, : counts[i]].tolist() for i in rows]
         for j, i in enumerate(rows):
             forbidden[i].extend(
                 {"source": source, "interval": [lo[j][k], hi[j][k]]} for k in range(counts[i])

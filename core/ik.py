@@ -1077,9 +1077,13 @@ class _ClosedForm:
             lim[5, 0] = max(lim[5, 0], -opts.wrist_bend)
             lim[5, 1] = min(lim[5, 1], opts.wrist_bend)
         self.lim = lim
-        self.names = chain.joint_names[g.arm_offset :]
         self.prev = None if opts.seeds is None else opts.seeds[:, g.arm_offset :]
         self.compiled = sector_kernel.HAVE_NUMBA and COMPILED
+
+    @property
+    def names(self) -> list[str]:
+        """The arm's joint names (the sources' names; only the numpy path reads them)."""
+        return self.chain.joint_names[self.g.arm_offset :]
 
     def _joints(
         self,
@@ -1257,23 +1261,26 @@ class _ClosedForm:
         )
         sol_feas = ArcSet(out["sol_lo"], out["sol_hi"], out["sol_cnt"])
         ucnt = out["ucnt"]
-        umax = max(int(ucnt.max()) if N else 1, 1)
+        umax = int(ucnt.max(initial=1))
         feas = ArcSet(out["ulo"][:, :umax], out["uhi"][:, :umax], ucnt)
-        forbidden = _body_arcs(list(zip(const["body_sources"], bflags.T, strict=True)), reach)
+        forbidden = (
+            _body_arcs(list(zip(const["body_sources"], bflags.T, strict=True)), reach)
+            if body_bad.any()
+            else []
+        )
         flo, fhi, fcnt = out["flo"], out["fhi"], out["fcnt"]
-        used: list[bool] = np.any(fcnt, axis=0).tolist()
+        used: list[bool] = fcnt.any(axis=0).tolist()
         for s_, key in enumerate(const["joint_sources"]):
             if used[s_]:
                 forbidden.append((key, ArcSet(flo[:, s_], fhi[:, s_], fcnt[:, s_])))
         self._obstacle_sources(forbidden, reach)
         status = out["status"]
         msg = _messages(g, circ[:, 0], o.alpha, status, out["any_ok"], out["step_any"], forbidden)
-        nan = np.full(N, np.nan)
         return IKBatch(
             status,
             msg,
-            self.beta if g.body else nan,
-            self.gamma if g.body else nan,
+            self.beta if g.body else np.full(N, np.nan),
+            self.gamma if g.body else np.full(N, np.nan),
             out["joints"],
             out["alpha"],
             out["branch"],
