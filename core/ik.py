@@ -39,6 +39,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Literal
 
 import numpy as np
@@ -1080,7 +1081,7 @@ class _ClosedForm:
         self.prev = None if opts.seeds is None else opts.seeds[:, g.arm_offset :]
         self.compiled = sector_kernel.HAVE_NUMBA and COMPILED
 
-    @property
+    @cached_property
     def names(self) -> list[str]:
         """The arm's joint names (the sources' names; only the numpy path reads them)."""
         return self.chain.joint_names[self.g.arm_offset :]
