@@ -118,6 +118,13 @@ def run_wrk(url: str, path: str, body: bytes | None, connections: int, seconds: 
     }
 
 
+def _median_run(runs: list[dict]) -> dict:
+    """Per field, the median over runs (errors: the sum)."""
+    out = {k: statistics.median(r[k] for r in runs) for k in ("p50", "p99", "rps")}
+    out["errors"] = sum(r["errors"] for r in runs)
+    return out
+
+
 def lua_string(body: bytes) -> str:
     """``body`` as a Lua long string literal."""
     text = body.decode()
@@ -200,33 +207,47 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=20_000, help="targets in the batch request")
     ap.add_argument("--repeats", type=int, default=1, help="batch requests (median reported)")
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument(
+        "--rounds",
+        type=int,
+        default=3,
+        help="alternating probe / IK runs per connection count (medians reported)",
+    )
     args = ap.parse_args()
     loader = run_wrk if shutil.which("wrk") else run_python
     one = orjson.dumps(ONE_TARGET)
     rows = []
+    ratios: list[float] = []
     with server(args.workers) as url:
         # the first call may compile and cache the kernels: give it time
         httpx.post(f"{url}/v1/ik", content=one, timeout=300).raise_for_status()
         for c in args.connections:
-            h = loader(url, "/healthz", None, c, args.duration)
-            k = loader(url, "/v1/ik", one, c, args.duration)
-            rows.append((c, h, k))
+            # alternate the two, so that a slow spell of the machine hits both alike
+            runs = [
+                (
+                    loader(url, "/healthz", None, c, args.duration),
+                    loader(url, "/v1/ik", one, c, args.duration),
+                )
+                for _ in range(args.rounds)
+            ]
+            rows.append((c, _median_run([h for h, _ in runs]), _median_run([k for _, k in runs])))
+            ratios.append(statistics.median(k["p50"] / h["p50"] for h, k in runs))
         batch = run_batch(url, args.batch, args.repeats) if args.batch else None
     tool = "wrk" if loader is run_wrk else "python client"
     print(
         f"\nmrobot HTTP benchmark ({tool}, {args.workers} uvicorn worker(s), loopback, "
-        f"{args.duration:g} s per run)\n"
+        f"{args.duration:g} s per run, medians of {args.rounds} alternating rounds)\n"
     )
     print("| connections | endpoint | p50 [ms] | p99 [ms] | requests/s | non-2xx | p50 / healthz |")
     print("|---|---|---|---|---|---|---|")
-    for c, h, k in rows:
+    for (c, h, k), ratio in zip(rows, ratios, strict=True):
         print(
             f"| {c} | GET /healthz | {h['p50']:.3f} | {h['p99']:.3f} | {h['rps']:.0f} "
             f"| {h['errors']} | 1.00 |"
         )
         print(
             f"| {c} | POST /v1/ik (1 target) | {k['p50']:.3f} | {k['p99']:.3f} | "
-            f"{k['rps']:.0f} | {k['errors']} | {k['p50'] / h['p50']:.2f} |"
+            f"{k['rps']:.0f} | {k['errors']} | {ratio:.2f} |"
         )
     if batch:
         n = args.batch
