@@ -20,12 +20,13 @@ Policies (documented choices):
 * if the target is unreachable or infeasible at those body angles, it is tried first at
   the nearest body angles (one free angle moved, :func:`reach_body`) from which its wrist
   centre is in reach with a margin of :data:`REACH_MARGIN`; then the free angles are
-  searched on a grid over their ranges (nearest to the policy first, at most
-  :data:`BODY_RETRIES` tries, grid points out of reach skipped) and the first feasible
-  result is taken. When every try fails, the answer is the first try's (if there was one:
-  the wrist centre can be put in reach) or else the policy's. Batches of
-  :data:`REACH_FIRST_MIN_ROWS` or more solve the first try of a wrist centre clearly out
-  of reach at the policy in their first pass; the answers are the same.
+  searched on a grid over their ranges (at most :data:`BODY_RETRIES` tries: the
+  :data:`BODY_NEAREST` points nearest to the policy, then points spread over the rest of
+  the grid; grid points out of reach skipped) and the first feasible result is taken.
+  When every try fails, the answer is the first try's (if there was one: the wrist centre
+  can be put in reach) or else the policy's. Batches of :data:`REACH_FIRST_MIN_ROWS` or
+  more solve the first try of a wrist centre clearly out of reach at the policy in their
+  first pass; the answers are the same.
 * alpha: ``max_margin`` (default) is the centre of the widest arc in which one branch meets
   every constraint (alpha = 0, elbow down, when a whole circle is free); ``nearest`` the
   feasible alpha nearest to the seed's alpha; ``preferred`` the feasible alpha nearest to
@@ -856,6 +857,10 @@ class _Options:
 
 BODY_RETRIES = 40
 """How many other (trunk, shoulder) grid points a failed target is tried with at most."""
+BODY_NEAREST = 20
+"""Of these, how many are the nearest to the policy; the others are spread evenly (in that
+order) over the rest of the grid points in reach, so that a target feasible only far from
+the policy's body angles is found too."""
 BODY_GRID = (19, 7)
 """Trunk x shoulder grid of the body retry (over each joint's range)."""
 REACH_MARGIN = 0.02
@@ -944,6 +949,22 @@ def reach_body(
     return b1, g1, np.isfinite(best)
 
 
+def _spread_order(order: NDArray[np.intp], ncand: NDArray[np.int64]) -> NDArray[np.intp]:
+    """The body retry's grid order ``(P, K)``: the :data:`BODY_NEAREST` nearest of the
+    ``ncand (P,)`` reachable points first, then the rest of the :data:`BODY_RETRIES` tries
+    evenly spread over the other reachable points, nearest first (rows with at most
+    ``BODY_RETRIES`` reachable points keep their order)."""
+    wide = np.flatnonzero(ncand > BODY_RETRIES)
+    if not wide.size:
+        return order
+    m = BODY_RETRIES - BODY_NEAREST
+    rest = ncand[wide, None] - BODY_NEAREST
+    pick = BODY_NEAREST + (np.arange(m)[None, :] * rest) // m
+    order = order.copy()
+    order[wide, BODY_NEAREST:BODY_RETRIES] = np.take_along_axis(order[wide], pick, axis=1)
+    return order
+
+
 def _out_of_reach(g: ArmGeometry, wrist: Array, beta: Array, gamma: Array) -> NDArray[np.bool_]:
     """Rows ``(N,)`` whose wrist centre is clearly out of reach at these body angles (by more
     than a relative 1e-9, so that no row the closed form would reach is counted)."""
@@ -1015,6 +1036,7 @@ def _retry_body(
         cost = np.where(reachable, cost, np.inf)
         order = np.argsort(cost, axis=1, kind="stable")
         ncand = np.sum(reachable, axis=1)
+    order = _spread_order(order, ncand)
     parts: list[tuple[NDArray[np.intp], IKBatch]] = []
     # first the nearest body angles (one of them moved) with the wrist centre well in reach,
     # unless the first pass ran there already; then the grid

@@ -652,3 +652,50 @@ def test_a_nearly_straight_elbow_at_a_singular_shoulder_solves_at_any_scale(scal
     assert b.position_error[:, 0].max() <= tol
     assert b.position_error[:, 0].max() <= 2e-10 * (g.lu + g.lf + g.lh)
     assert tolerances(mrobot9())["verify_position_m"] == 1e-9
+
+
+# FK of these joint vectors: the policy turns the trunk to its limit at -90 deg, and the
+# targets are feasible only with the trunk above -14 deg (0.4 of a fine body grid)
+FAR_FROM_THE_POLICY = [
+    [0.75178292890, 0.10954199629, 0.92591854046, 1.02622325377, 0.39351857250,
+     1.94000390427, 0.02922468827, 1.03119395829, -1.27917506566],
+    [0.91244014809, -0.21808938973, 0.00047221165, 0.74651183718, -0.07812738454,
+     1.92348084032, 0.53302864854, 0.90985247876, -1.48758936916],
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("spread", [True, False])
+def test_the_body_retry_reaches_grid_points_far_from_the_policy(monkeypatch, spread):
+    """After its nearest grid points, the body retry spreads its tries over the rest of
+    the grid: targets feasible only far from the policy's body angles are solved (with
+    the 40 nearest points only, they were infeasible)."""
+    import core.ik as core_ik
+
+    if not spread:
+        monkeypatch.setattr(core_ik, "BODY_NEAREST", core_ik.BODY_RETRIES)
+    chain = mrobot9()
+    q = np.array(FAR_FROM_THE_POLICY)
+    b = solve_batch(chain, Targets.from_poses(fk(chain, q)))
+    assert np.all(b.trunk != q[:, 0])  # not simply the truth back
+    if spread:
+        assert np.all(b.status == 0), b.message
+        J = b.joints[:, 0]
+        assert np.abs(fk(chain, J)[:, :3, 3] - fk(chain, q)[:, :3, 3]).max() < 1e-12
+        assert np.all(chain.within_limits(J, tol=1e-9))
+    else:
+        assert np.all(b.status == 2)
+
+
+def test_spread_order_keeps_the_nearest_then_spreads_over_the_rest():
+    """_spread_order: the BODY_NEAREST first ranks unchanged, then increasing ranks up to
+    near the last reachable point; rows with few reachable points unchanged."""
+    from core.ik import BODY_NEAREST, BODY_RETRIES, _spread_order
+
+    K = 133
+    order = np.tile(np.arange(K)[::-1], (3, 1))
+    ncand = np.array([10, BODY_RETRIES, 120])
+    out = _spread_order(order, ncand)
+    np.testing.assert_array_equal(out[:2], order[:2])
+    np.testing.assert_array_equal(out[2, :BODY_NEAREST], order[2, :BODY_NEAREST])
+    ranks = K - 1 - out[2, :BODY_RETRIES]  # the rank in the old order of each try
+    assert np.all(np.diff(ranks) > 0) and ranks[-1] >= 110 and ranks[-1] < 120
