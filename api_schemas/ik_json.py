@@ -330,30 +330,32 @@ def ik_results_json(batch: IKBatch) -> bytes:
     scnt, fcnt = c64(sf.count, np.int64), c64(fe.count, np.int64)
     forb_lo, forb_hi, forb_cnt = _forbidden_arrays(batch, N)
     per_row = np.empty(N, np.int64)
-    _gather_count_k(count, joints, scnt, fcnt, forb_cnt, per_row)
-    first = np.zeros(N, np.int64)
-    np.cumsum(per_row[:-1], out=first[1:])
-    vals = np.empty(int(per_row.sum()), f64)
-    _gather_fill_k(
-        first,
-        count,
-        joints,
-        c64(batch.alpha, f64),
-        c64(batch.position_error, f64),
-        c64(batch.orientation_error, f64),
-        c64(sf.lo, f64),
-        c64(sf.hi, f64),
-        scnt,
-        c64(fe.lo, f64),
-        c64(fe.hi, f64),
-        fcnt,
-        forb_lo,
-        forb_hi,
-        forb_cnt,
-        c64(batch.trunk, f64),
-        c64(batch.shoulder, f64),
-        vals,
-    )
+    lock = sector_kernel.PARALLEL_LOCK  # the kernels below are multi-threaded
+    with lock:
+        _gather_count_k(count, joints, scnt, fcnt, forb_cnt, per_row)
+        first = np.zeros(N, np.int64)
+        np.cumsum(per_row[:-1], out=first[1:])
+        vals = np.empty(int(per_row.sum()), f64)
+        _gather_fill_k(
+            first,
+            count,
+            joints,
+            c64(batch.alpha, f64),
+            c64(batch.position_error, f64),
+            c64(batch.orientation_error, f64),
+            c64(sf.lo, f64),
+            c64(sf.hi, f64),
+            scnt,
+            c64(fe.lo, f64),
+            c64(fe.hi, f64),
+            fcnt,
+            forb_lo,
+            forb_hi,
+            forb_cnt,
+            c64(batch.trunk, f64),
+            c64(batch.shoulder, f64),
+            vals,
+        )
     text = np.frombuffer(orjson.dumps(vals, option=orjson.OPT_SERIALIZE_NUMPY), np.uint8)
     ends = np.empty(vals.shape[0], np.int64)
     _token_ends(text, ends)
@@ -375,9 +377,10 @@ def ik_results_json(batch: IKBatch) -> bytes:
     )
     start = np.zeros(N + 1, np.int64)
     body = np.empty(0, np.uint8)
-    _write_rows_k(False, start, first, rows, body)
-    np.cumsum(start, out=start)
-    body = np.empty(int(start[-1]) + 2, np.uint8)
-    body[0], body[-1] = ord("["), ord("]")
-    _write_rows_k(True, start + 1, first, rows, body)
+    with lock:
+        _write_rows_k(False, start, first, rows, body)
+        np.cumsum(start, out=start)
+        body = np.empty(int(start[-1]) + 2, np.uint8)
+        body[0], body[-1] = ord("["), ord("]")
+        _write_rows_k(True, start + 1, first, rows, body)
     return body.tobytes()

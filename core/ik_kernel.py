@@ -44,6 +44,7 @@ from core.sector_kernel import (
     _wrap,
     _wrap_start,
     partition_size,
+    run_kernel,
 )
 
 __all__ = ["finish", "prepare", "retry_order"]
@@ -801,8 +802,10 @@ def prepare(
     circ = np.empty((N, 2))
     reach = np.empty(N, np.bool_)
     bflags = np.zeros((N, 2 * body_limits.shape[0]), np.bool_)
-    kern = _prepare_par if N >= PARALLEL_MIN_ROWS else _prepare_ser
-    kern(
+    run_kernel(
+        _prepare_par,
+        _prepare_ser,
+        N >= PARALLEL_MIN_ROWS,
         geom,
         position,
         rotation,
@@ -830,8 +833,8 @@ def finish(**kw: Any) -> dict[str, Any]:
     N = kw["coef"].shape[0]
     S = 8 if kw["all_branches"] else 1
     R = 13 + kw["obs_roots"].shape[1] * kw["obs_roots"].shape[2] // 2 + 1
-    kern: Any = _finish_par if N >= FINISH_PARALLEL_MIN_ROWS else _finish_ser
-    res = kern(*(kw[k] for k in FINISH_INPUTS), S, R)
+    parallel = N >= FINISH_PARALLEL_MIN_ROWS
+    res = run_kernel(_finish_par, _finish_ser, parallel, *(kw[k] for k in FINISH_INPUTS), S, R)
     return dict(zip(FINISH_OUTPUTS, res, strict=True))
 
 
@@ -954,8 +957,10 @@ def retry_order(
     ncand = np.empty(P, np.int64)
     f64 = np.float64
     c64 = np.ascontiguousarray
-    kern = _retry_order_par if P >= PARALLEL_MIN_ROWS else _retry_order_ser
-    kern(
+    run_kernel(
+        _retry_order_par,
+        _retry_order_ser,
+        P >= PARALLEL_MIN_ROWS,
         c64(wrist, f64),
         c64(p_sh, f64),
         c64(B, f64),

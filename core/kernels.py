@@ -46,7 +46,7 @@ from core.fk import check_joints, fk
 from core.ik_types import ALL_BRANCHES
 from core.presets import mrobot7, mrobot9
 from core.se3 import rotation_angle
-from core.sector_kernel import cache_name
+from core.sector_kernel import cache_name, run_kernel
 
 
 def _import_numba() -> ModuleType | None:
@@ -225,8 +225,8 @@ def fk_poses(chain: Chain, q: ArrayLike, *, parallel: bool = True) -> Array:
     batch = qa.shape[:-1]
     qf = np.ascontiguousarray(qa.reshape(-1, chain.dof))
     out = np.empty((qf.shape[0], 4, 4))
-    kernel = _fk_parallel if parallel and qf.shape[0] >= 4096 else _fk_serial
-    kernel(qf, *_chain_arrays(chain), out)
+    big = parallel and qf.shape[0] >= 4096
+    run_kernel(_fk_parallel, _fk_serial, big, qf, *_chain_arrays(chain), out)
     return out.reshape(*batch, 4, 4)
 
 
@@ -690,8 +690,8 @@ def arm_ik_fixed_alpha(
     re = np.empty((N, 8))
     if not g.body:
         b, gm = np.zeros(N), np.zeros(N)
-    kernel = _ik_parallel if parallel and N > 1 else _ik_serial
-    kernel(geometry_vector(g), g.body, b, gm, T, al, _SH, _EL, _WR, q, ok, pe, re)
+    args = (geometry_vector(g), g.body, b, gm, T, al, _SH, _EL, _WR, q, ok, pe, re)
+    run_kernel(_ik_parallel, _ik_serial, parallel and N > 1, *args)
     return q, ok, pe, re
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import importlib
 import math
+import threading
 import types
 from collections.abc import Callable
 from pathlib import Path
@@ -41,12 +42,30 @@ _F = TypeVar("_F", bound=Callable[..., Any])
 
 __all__ = [
     "HAVE_NUMBA",
+    "PARALLEL_LOCK",
     "obstacle_roots",
     "obstacle_roots_per_row",
+    "run_kernel",
 ]
 
 Array = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
+
+PARALLEL_LOCK = threading.Lock()
+"""Held around every call of a multi-threaded kernel. Numba's fallback threading layer
+(workqueue: where neither GNU OpenMP nor TBB loads, as in a slim image without libgomp)
+aborts the process when two threads start parallel kernels at once; and as each such
+kernel uses every core, taking turns costs nothing."""
+
+
+def run_kernel(par: Callable[..., Any], ser: Callable[..., Any], parallel: bool, *args: Any) -> Any:
+    """``par(*args)`` under :data:`PARALLEL_LOCK` when ``parallel``, else ``ser(*args)``."""
+    if parallel:
+        with PARALLEL_LOCK:
+            return par(*args)
+    return ser(*args)
+
+
 SINGULAR_SIN = 1e-10
 LIMIT_TOL = 1e-9
 # branch order of core.ik_types.ALL_BRANCHES: (shoulder, elbow, wrist)
@@ -1000,8 +1019,10 @@ def _roots_of(
     tol: float,
 ) -> list[tuple[Array, Any]]:
     N = geo.shape[0]
-    kern = _obstacles_par if N >= PARALLEL_MIN_ROWS else _obstacles_ser
-    roots, start = kern(
+    roots, start = run_kernel(
+        _obstacles_par,
+        _obstacles_ser,
+        N >= PARALLEL_MIN_ROWS,
         kinds,
         data,
         np.ascontiguousarray(geo),

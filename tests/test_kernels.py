@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -275,3 +277,54 @@ def test_jit_without_cache_locator() -> None:
         numba.njit(cache=True)(ns["plus_one"])
     f = kernels._jit()(ns["plus_one"])  # type: ignore[arg-type]
     assert f(1.0) == 2.0
+
+
+_CONCURRENT = """
+import threading
+import numba
+import numpy as np
+from api_schemas.ik_json import ik_results_json
+from core.fk import fk
+from core.ik import solve_batch
+from core.ik_types import Targets
+from core.kernels import fk_poses
+from core.presets import mrobot9
+
+chain = mrobot9()
+rng = np.random.default_rng(0)
+q = rng.uniform(chain.limits[:, 0], chain.limits[:, 1], (64, 9))
+t = Targets.from_poses(fk(chain, q))
+ik_results_json(solve_batch(chain, t))
+print(numba.threading_layer(), flush=True)
+def work():
+    for _ in range(60):
+        ik_results_json(solve_batch(chain, t, trunk=0.0, shoulder=0.0))
+        fk_poses(chain, np.zeros((4096, 9)))
+threads = [threading.Thread(target=work) for _ in range(4)]
+for x in threads:
+    x.start()
+for x in threads:
+    x.join()
+print("done", flush=True)
+"""
+
+
+def test_threads_running_parallel_kernels_at_once_do_not_abort_the_process():
+    """Under numba's workqueue threading layer (what a machine without GNU OpenMP or TBB
+    gets) two threads starting parallel kernels at once abort the process; the service
+    runs IK requests in a thread pool, so every parallel kernel takes turns."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = {**os.environ, "NUMBA_THREADING_LAYER": "workqueue"}
+    out = subprocess.run(
+        [sys.executable, "-c", _CONCURRENT],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+        cwd=Path(__file__).resolve().parents[1],
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["workqueue", "done"]
