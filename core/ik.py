@@ -39,7 +39,7 @@ Policies (documented choices):
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 from typing import Any, Literal
 
@@ -48,6 +48,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from core import ik_kernel, sector_kernel
 from core.arm import (
+    REACH_TOL,
     ArmGeometry,
     Circle,
     alpha_of,
@@ -966,11 +967,25 @@ def _spread_order(order: NDArray[np.intp], ncand: NDArray[np.int64]) -> NDArray[
 
 
 def _out_of_reach(g: ArmGeometry, wrist: Array, beta: Array, gamma: Array) -> NDArray[np.bool_]:
-    """Rows ``(N,)`` whose wrist centre is clearly out of reach at these body angles (by more
-    than a relative 1e-9, so that no row the closed form would reach is counted)."""
+    """Rows ``(N,)`` whose wrist centre is clearly out of reach at these body angles: past
+    the closed form's reach bounds (:data:`core.arm.REACH_TOL`) by more than 1e-9 of the
+    arm's reach, so that no row the closed form would reach is counted."""
     d = row_norms(wrist - shoulder_frame(g, beta, gamma)[1])
     r_hi, r_lo = g.lu + g.lf, abs(g.lu - g.lf)
-    return (d > r_hi * (1.0 + 1e-9)) | (d < r_lo * (1.0 - 1e-9))
+    slack = REACH_TOL + 1e-9 * r_hi
+    return (d > r_hi + slack) | (d < r_lo - slack)
+
+
+def _canonical_sources(chain: Chain, obstacles: Sequence[Obstacle], b: IKBatch) -> IKBatch:
+    """``b`` with its forbidden sources in the order a first pass lists them: the chain's
+    joints in order, lower before upper, then the obstacles in request order. A merge of
+    retried rows appends the sources new to the batch; sorted, a target's sectors come in
+    the same order whatever its batch."""
+    keys = [f"joint:{n}:{s}" for n in chain.joint_names for s in ("lower", "upper")]
+    keys += [f"obstacle:{ob.id}" for ob in obstacles]
+    rank = {k: i for i, k in reversed(list(enumerate(keys)))}
+    forbidden = sorted(b.forbidden, key=lambda kv: rank.get(kv[0], len(keys)))
+    return replace(b, forbidden=forbidden)
 
 
 def _retry_body(
@@ -1077,7 +1092,7 @@ def _retry_body(
         if failed.size:
             parts.append((pending[tried[failed]], sub.take(failed)))
     # the batch is the first pass's, which only solve_batch holds
-    return batch.replace_rows(parts, in_place=True)
+    return _canonical_sources(chain, opts.obstacles, batch.replace_rows(parts, in_place=True))
 
 
 class _ClosedForm:

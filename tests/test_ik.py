@@ -699,3 +699,22 @@ def test_spread_order_keeps_the_nearest_then_spreads_over_the_rest():
     np.testing.assert_array_equal(out[2, :BODY_NEAREST], order[2, :BODY_NEAREST])
     ranks = K - 1 - out[2, :BODY_RETRIES]  # the rank in the old order of each try
     assert np.all(np.diff(ranks) > 0) and ranks[-1] >= 110 and ranks[-1] < 120
+
+
+def test_a_target_has_the_same_wire_answer_in_a_batch_and_alone():
+    """Byte for byte, sector order included: a merge of retried rows lists the forbidden
+    sources in the first pass's order, not in the order the batch first met them."""
+    import orjson
+
+    from api_schemas.ik_json import ik_results_json
+
+    chain = mrobot9()
+    rng = np.random.default_rng(7)
+    pos = rng.uniform([-0.9, -0.9, -0.4], [0.9, 0.9, 1.3], (200, 3))
+    quat = rng.normal(size=(200, 4))
+    t = Targets.from_position_quat(pos, quat / np.linalg.norm(quat, axis=1)[:, None])
+    batch = orjson.loads(ik_results_json(solve_batch(chain, t)))
+    assert sum(len(r["alpha_forbidden"]) > 1 for r in batch) > 50
+    for i in range(len(t)):
+        alone = orjson.loads(ik_results_json(solve_batch(chain, t.rows(np.array([i])))))
+        assert alone == [batch[i]], i
