@@ -1055,17 +1055,17 @@ def _retry_body(
     parts: list[tuple[NDArray[np.intp], IKBatch]] = []
     # first the nearest body angles (one of them moved) with the wrist centre well in reach,
     # unless the first pass ran there already; then the grid
+    rows = np.arange(P) if moved is None else np.flatnonzero(~moved[pending])
+    idx = pending[rows]
     b1, g1, first = reach_body(
-        g, lim, wrist, beta[pending], gamma[pending], free_trunk, free_shoulder
+        g, lim, wrist[rows], beta[idx], gamma[idx], free_trunk, free_shoulder
     )
-    if moved is not None:
-        first &= ~moved[pending]
+    rows, b1, g1 = rows[first], b1[first], g1[first]
     solved = np.zeros(P, dtype=bool)
-    rows = np.flatnonzero(first)
     first_try: tuple[NDArray[np.intp], IKBatch] | None = None
     if rows.size:
         idx = pending[rows]
-        sub = _ClosedForm(chain, g, targets.rows(idx), b1[rows], g1[rows], opts.rows(idx)).run()
+        sub = _ClosedForm(chain, g, targets.rows(idx), b1, g1, opts.rows(idx)).run()
         good = sub.status == 0
         if np.any(good):
             parts.append((idx[good], sub.take(np.flatnonzero(good))))
