@@ -30,7 +30,6 @@ __all__ = [
     "IKPlan",
     "decode_json",
     "forward_kinematics",
-    "ik_tolerances",
     "inverse_kinematics",
     "plan_ik",
     "run_ik",
@@ -62,11 +61,6 @@ def decode_json(body: bytes) -> Any:
         return orjson.loads(body)
     except orjson.JSONDecodeError as exc:
         raise BodyDecodeError(exc.msg, exc.pos) from None
-
-
-def ik_tolerances(chain: Chain) -> dict[str, float]:
-    """The tolerances of :mod:`core.ik` as they apply to ``chain``."""
-    return core_ik.tolerances(chain)
 
 
 def _provenance(
@@ -146,7 +140,7 @@ def run_ik(plan: IKPlan) -> dict[str, Any]:
         solver = "+".join(sorted({r.solver for r in results})) or "numerical"
     return {
         "results": wire,
-        "provenance": _provenance(call.chain, plan.catalog, solver, ik_tolerances(call.chain)),
+        "provenance": _provenance(call.chain, plan.catalog, solver, core_ik.tolerances(call.chain)),
     }
 
 
