@@ -43,6 +43,7 @@ from core.sector_kernel import (
     _rint,
     _wrap,
     _wrap_start,
+    limit_trig,
     partition_size,
     run_kernel,
 )
@@ -58,6 +59,9 @@ FINISH_PARALLEL_MIN_ROWS = 64
 """The second pass costs about 12 us per target in reach, so it is worth its threads from
 far fewer rows than :data:`core.sector_kernel.PARALLEL_MIN_ROWS` (on 2 cores: 0.85 ms
 serial, 0.43 ms threaded for 64 rows)."""
+
+FINISH_CHUNK = 16
+"""Rows of the second pass that share one set of scratch arrays."""
 
 
 @_njit()
@@ -410,13 +414,15 @@ def _round9(x: float) -> float:
 def _policy(lo: Any, hi: Any, cnt: int, mode: int, ta: float, inset: float) -> tuple[float, float]:
     """The alpha the policy picks on one branch's arcs and its score (see
     ``core.ik._ClosedForm._policy``)."""
-    R = lo.shape[0]
+    # slots from cnt on are NaN (no arc): they never beat slot 0, so only the arcs are read
+    R = max(min(cnt, lo.shape[0]), 1)
     if mode == MODE_MARGIN:
-        k, wk = 0, -1.0
+        k, wk, rk = 0, -1.0, 0.0
         for j in range(R):
             w = -1.0 if math.isnan(lo[j]) else hi[j] - lo[j]
-            if j == 0 or _round9(w) > _round9(wk):
-                k, wk = j, w
+            rw = _round9(w)
+            if j == 0 or rw > rk:
+                k, wk, rk = j, w, rw
         full = wk >= TWO_PI - 1e-12
         mid = 0.0 if full else lo[k] + wk / 2.0
         return _wrap_start(mid), (wk if wk > 0 else -math.inf)
@@ -517,68 +523,137 @@ def _finish_kernel(
     have_seed = seeds.shape[0] > 0
     n_obs = obs_kind.shape[0]
     M = partition_size(obs_roots[0]) if N else 1
-    for i in _prange(N):
-        jlw = np.zeros(8)
-        lo8 = np.full((8, R), np.nan)
-        hi8 = np.full((8, R), np.nan)
-        cnt8 = np.zeros(8, np.int64)
+    cs = limit_trig(lim)
+    # rows in chunks of FINISH_CHUNK with one set of scratch arrays per chunk (an allocation
+    # per row and array cost about a tenth of the pass)
+    for chunk in _prange((N + FINISH_CHUNK - 1) // FINISH_CHUNK):
+        jlw = np.empty(8)
+        lo8 = np.empty((8, R))
+        hi8 = np.empty((8, R))
+        cnt8 = np.empty(8, np.int64)
         parts = np.empty((2, M))
         widths = np.empty((2, M))
-        m_e = np.zeros(2, np.int64)
+        m_e = np.empty(2, np.int64)
         sides = np.empty((2, M, 2, 2, 3), np.int8)
-        if reach[i]:
-            ucnt[i] = _branch_row(
-                coef[i],
-                th6[i],
-                lim,
-                five[i],
-                roll[i],
-                prev3[i],
-                prev7[i],
-                obs_roots[i],
-                obs_start[i],
-                lo8,
-                hi8,
-                cnt8,
-                jlw,
-                ulo[i],
-                uhi[i],
-                parts,
-                widths,
-                m_e,
-                sides,
-            )
-            if body_bad[i]:
-                # a body joint out of its range forbids every alpha; the limit widths
-                # still choose the branch whose sources are reported
-                ucnt[i] = 0
-                for b in range(8):
-                    cnt8[b] = 0
-                    for j in range(R):
-                        lo8[b, j] = math.nan
-                        hi8[b, j] = math.nan
-                for j in range(UR):
-                    ulo[i, j] = math.nan
-                    uhi[i, j] = math.nan
-        # policy per branch
         cand = np.empty(8)
         score = np.empty(8)
-        found = False
-        for b in range(8):
-            cand[b], score[b] = _policy(lo8[b], hi8[b], cnt8[b], mode, ta[i], inset)
-            if math.isfinite(score[b]):
-                found = True
-        any_ok[i] = found
         Jb = np.empty(n)
-        best = 0
-        if have_seed:
-            kbest = math.inf
+        slots = np.empty(S, np.int64)
+        valid = np.empty(S, np.bool_)
+        key2 = np.empty(S)
+        Rs = np.empty((3, 3))
+        Rm = np.empty((3, 3))
+        Tm = np.empty((3, 3))
+        Sp, Ep, Wp, tmp = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+        order = np.empty(S, np.int64)
+        Jc = np.empty((S, n))
+        epc = np.empty(S)
+        erc = np.empty(S)
+        for i in range(chunk * FINISH_CHUNK, min(N, (chunk + 1) * FINISH_CHUNK)):
+            jlw[:] = 0.0
+            lo8[:] = np.nan
+            hi8[:] = np.nan
+            cnt8[:] = 0
+            m_e[:] = 0
+            if reach[i]:
+                ucnt[i] = _branch_row(
+                    coef[i],
+                    th6[i],
+                    lim,
+                    cs,
+                    five[i],
+                    roll[i],
+                    prev3[i],
+                    prev7[i],
+                    obs_roots[i],
+                    obs_start[i],
+                    lo8,
+                    hi8,
+                    cnt8,
+                    jlw,
+                    ulo[i],
+                    uhi[i],
+                    parts,
+                    widths,
+                    m_e,
+                    sides,
+                )
+                if body_bad[i]:
+                    # a body joint out of its range forbids every alpha; the limit widths
+                    # still choose the branch whose sources are reported
+                    ucnt[i] = 0
+                    for b in range(8):
+                        cnt8[b] = 0
+                        for j in range(R):
+                            lo8[b, j] = math.nan
+                            hi8[b, j] = math.nan
+                    for j in range(UR):
+                        ulo[i, j] = math.nan
+                        uhi[i, j] = math.nan
+            # policy per branch
+            found = False
             for b in range(8):
+                cand[b], score[b] = _policy(lo8[b], hi8[b], cnt8[b], mode, ta[i], inset)
+                if math.isfinite(score[b]):
+                    found = True
+            any_ok[i] = found
+            best = 0
+            if have_seed:
+                kbest = math.inf
+                for b in range(8):
+                    _solution(
+                        coef[i],
+                        th6[i],
+                        b,
+                        cand[b],
+                        five[i],
+                        roll[i],
+                        prev3[i],
+                        prev7[i],
+                        lim,
+                        body,
+                        beta[i],
+                        gamma[i],
+                        Jb,
+                    )
+                    key = _round9(_linf(Jb, seeds[i])) if math.isfinite(score[b]) else math.inf
+                    if key < kbest:
+                        kbest, best = key, b
+            else:
+                sbest = _round9(score[0])
+                for b in range(1, 8):
+                    sb = _round9(score[b])
+                    if sb > sbest:
+                        sbest, best = sb, b
+            a_best = cand[best]
+            # candidate slots
+            slots[:] = -1
+            if found:
+                if all_branches:
+                    for b in range(8):
+                        for j in range(cnt8[b]):
+                            if (a_best - lo8[b, j]) % TWO_PI <= hi8[b, j] - lo8[b, j]:
+                                slots[b] = b
+                                break
+                    slots[best] = best
+                else:
+                    slots[0] = best
+            valid[:] = False
+            key2[:] = math.inf
+            stepf = False
+            Jall = joints[i]
+            for k in range(S):
+                Jall[k, :] = 0.0
+                ep[i, k] = 0.0
+                er[i, k] = 0.0
+                if slots[k] < 0:
+                    continue
+                b = slots[k]
                 _solution(
                     coef[i],
                     th6[i],
                     b,
-                    cand[b],
+                    a_best,
                     five[i],
                     roll[i],
                     prev3[i],
@@ -587,150 +662,104 @@ def _finish_kernel(
                     body,
                     beta[i],
                     gamma[i],
-                    Jb,
+                    Jall[k],
                 )
-                key = _round9(_linf(Jb, seeds[i])) if math.isfinite(score[b]) else math.inf
-                if key < kbest:
-                    kbest, best = key, b
-        else:
-            sbest = _round9(score[0])
-            for b in range(1, 8):
-                sb = _round9(score[b])
-                if sb > sbest:
-                    sbest, best = sb, b
-        a_best = cand[best]
-        # candidate slots
-        slots = np.full(S, -1, np.int64)
-        if found:
-            if all_branches:
-                for b in range(8):
-                    for j in range(cnt8[b]):
-                        if (a_best - lo8[b, j]) % TWO_PI <= hi8[b, j] - lo8[b, j]:
-                            slots[b] = b
-                            break
-                slots[best] = best
-            else:
-                slots[0] = best
-        valid = np.zeros(S, np.bool_)
-        key2 = np.full(S, math.inf)
-        stepf = False
-        Jall = joints[i]
-        Rs = np.empty((3, 3))
-        Rm = np.empty((3, 3))
-        Tm = np.empty((3, 3))
-        Sp, Ep, Wp, tmp = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
-        for k in range(S):
-            Jall[k, :] = 0.0
-            ep[i, k] = 0.0
-            er[i, k] = 0.0
-            if slots[k] < 0:
-                continue
-            b = slots[k]
-            _solution(
-                coef[i],
-                th6[i],
-                b,
-                a_best,
-                five[i],
-                roll[i],
-                prev3[i],
-                prev7[i],
-                lim,
-                body,
-                beta[i],
-                gamma[i],
-                Jall[k],
-            )
-            e_p, e_r = _verify(geom, body, Jall[k], pos[i], rot[i], five[i], hand[i], Rs, Rm, Tm)
-            ep[i, k], er[i, k] = e_p, e_r
-            ok = e_p <= pos_tol and e_r <= rot_tol
-            for j in range(n):
-                if not (Jall[k, j] >= chain_lim[j, 0] - LIMIT_TOL):
-                    ok = False
-                if not (Jall[k, j] <= chain_lim[j, 1] + LIMIT_TOL):
-                    ok = False
-            off = 2 if body else 0
-            if not _inside(Jall[k, off + 5], lim[5, 0], lim[5, 1]):
-                ok = False
-            if ok:
-                for o in range(n_obs):
-                    cl = _clear_at(
-                        obs_kind[o],
-                        obs_data[o],
-                        geo[i],
-                        a_best,
-                        radii[0],
-                        radii[1],
-                        radii[2],
-                        obs_margin,
-                        Sp,
-                        Ep,
-                        Wp,
-                        tmp,
-                    )
-                    if not cl >= -1e-12:
+                e_p, e_r = _verify(
+                    geom, body, Jall[k], pos[i], rot[i], five[i], hand[i], Rs, Rm, Tm
+                )
+                ep[i, k], er[i, k] = e_p, e_r
+                ok = e_p <= pos_tol and e_r <= rot_tol
+                for j in range(n):
+                    if not (Jall[k, j] >= chain_lim[j, 0] - LIMIT_TOL):
                         ok = False
-                        break
-            if have_seed:
-                dist = _linf(Jall[k], seeds[i])
-                if ok and dist > max_step:
-                    stepf = True
+                    if not (Jall[k, j] <= chain_lim[j, 1] + LIMIT_TOL):
+                        ok = False
+                off = 2 if body else 0
+                if not _inside(Jall[k, off + 5], lim[5, 0], lim[5, 1]):
                     ok = False
-                key2[k] = _round9(dist) if ok else math.inf
+                if ok:
+                    for o in range(n_obs):
+                        cl = _clear_at(
+                            obs_kind[o],
+                            obs_data[o],
+                            geo[i],
+                            a_best,
+                            radii[0],
+                            radii[1],
+                            radii[2],
+                            obs_margin,
+                            Sp,
+                            Ep,
+                            Wp,
+                            tmp,
+                        )
+                        if not cl >= -1e-12:
+                            ok = False
+                            break
+                if have_seed:
+                    dist = _linf(Jall[k], seeds[i])
+                    if ok and dist > max_step:
+                        stepf = True
+                        ok = False
+                    key2[k] = _round9(dist) if ok else math.inf
+                else:
+                    key2[k] = -_round9(score[b]) if ok else math.inf
+                    if ok and b == best:
+                        key2[k] = -math.inf
+                valid[k] = ok
+            step_any[i] = stepf
+            # stable order by key2 (insertion sort of at most 8)
+            for a in range(S):
+                order[a] = a
+            for a in range(1, S):
+                x = order[a]
+                j = a - 1
+                while j >= 0 and key2[order[j]] > key2[x]:
+                    order[j + 1] = order[j]
+                    j -= 1
+                order[j + 1] = x
+            Jc[:] = Jall
+            epc[:] = ep[i]
+            erc[:] = er[i]
+            c = 0
+            for k in range(S):
+                src = order[k]
+                vk = valid[src]
+                if vk:
+                    bs = slots[src]
+                    scnt[i, k] = cnt8[bs]
+                    for j in range(R):
+                        slo[i, k, j] = lo8[bs, j]
+                        shi[i, k, j] = hi8[bs, j]
+                for j in range(n):
+                    Jall[k, j] = Jc[src, j] if vk else math.nan
+                ep[i, k] = epc[src] if vk else math.nan
+                er[i, k] = erc[src] if vk else math.nan
+                alpha[i, k] = a_best if (vk and circ[i, 1] > 1e-9) else math.nan
+                for j in range(3):
+                    branch[i, k, j] = _SIGNS[slots[src], j] if vk else 0
+                if vk:
+                    c += 1
+            count[i] = c
+            if not reach[i]:
+                status[i] = 1
+            elif c > 0:
+                status[i] = 0
             else:
-                key2[k] = -_round9(score[b]) if ok else math.inf
-                if ok and b == best:
-                    key2[k] = -math.inf
-            valid[k] = ok
-        step_any[i] = stepf
-        # stable order by key2 (insertion sort of at most 8)
-        order = np.arange(S)
-        for a in range(1, S):
-            x = order[a]
-            j = a - 1
-            while j >= 0 and key2[order[j]] > key2[x]:
-                order[j + 1] = order[j]
-                j -= 1
-            order[j + 1] = x
-        Jc = Jall.copy()
-        epc, erc = ep[i].copy(), er[i].copy()
-        c = 0
-        for k in range(S):
-            src = order[k]
-            vk = valid[src]
-            if vk:
-                bs = slots[src]
-                scnt[i, k] = cnt8[bs]
-                for j in range(R):
-                    slo[i, k, j] = lo8[bs, j]
-                    shi[i, k, j] = hi8[bs, j]
-            for j in range(n):
-                Jall[k, j] = Jc[src, j] if vk else math.nan
-            ep[i, k] = epc[src] if vk else math.nan
-            er[i, k] = erc[src] if vk else math.nan
-            alpha[i, k] = a_best if (vk and circ[i, 1] > 1e-9) else math.nan
-            for j in range(3):
-                branch[i, k, j] = _SIGNS[slots[src], j] if vk else 0
-            if vk:
-                c += 1
-        count[i] = c
-        if not reach[i]:
-            status[i] = 1
-        elif c > 0:
-            status[i] = 0
-        else:
-            status[i] = 2
-        # the joint-limit sources of the reported branch
-        if reach[i]:
-            report = best
-            if not found:
-                wbest = _round9(jlw[0])
-                report = 0
-                for b in range(1, 8):
-                    wb = _round9(jlw[b])
-                    if wb > wbest:
-                        wbest, report = wb, b
-            _forbidden_row(th6[i], lim, parts, widths, m_e, sides, report, flo[i], fhi[i], fcnt[i])
+                status[i] = 2
+            # the joint-limit sources of the reported branch
+            if reach[i]:
+                report = best
+                if not found:
+                    wbest = _round9(jlw[0])
+                    report = 0
+                    for b in range(1, 8):
+                        wb = _round9(jlw[b])
+                        if wb > wbest:
+                            wbest, report = wb, b
+                _forbidden_row(
+                    th6[i], lim, parts, widths, m_e, sides, report, flo[i], fhi[i], fcnt[i]
+                )
     return (
         status,
         any_ok,

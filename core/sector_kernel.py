@@ -192,12 +192,25 @@ def _add_roots(a: float, b: float, c: float, buf: Any, m: int) -> int:
 
 
 @_njit()
-def _candidates(C: Any, lim: Any, five: bool, obs_roots: Any, buf: Any) -> int:
+def limit_trig(lim: Any) -> Any:
+    """cos and sin of the arm limits ``lim (7, 2)``: ``(7, 2, 2)`` [joint, side, (cos, sin)]."""
+    cs = np.empty((lim.shape[0], 2, 2))
+    for k in range(lim.shape[0]):
+        for j in range(2):
+            cs[k, j, 0] = math.cos(lim[k, j])
+            cs[k, j, 1] = math.sin(lim[k, j])
+    return cs
+
+
+@_njit()
+def _candidates(C: Any, cs: Any, five: bool, obs_roots: Any, buf: Any) -> int:
+    """Sorted alpha roots of every joint limit (``cs`` from :func:`limit_trig`) and the
+    obstacle roots into ``buf``; returns their number."""
     m = 0
     for j in range(2):
-        m = _add_roots(C[1, 1, 1], C[2, 1, 1], C[0, 1, 1] - math.cos(lim[1, j]), buf, m)
+        m = _add_roots(C[1, 1, 1], C[2, 1, 1], C[0, 1, 1] - cs[1, j, 0], buf, m)
     for j in range(2):
-        m = _add_roots(C[4, 1, 1], C[5, 1, 1], C[3, 1, 1] - math.cos(lim[5, j]), buf, m)
+        m = _add_roots(C[4, 1, 1], C[5, 1, 1], C[3, 1, 1] - cs[5, j, 0], buf, m)
     # tangent joints: (limit row, base matrix, N entry, D entry, dsign)
     for t in range(4):
         if t == 0:
@@ -211,7 +224,7 @@ def _candidates(C: Any, lim: Any, five: bool, obs_roots: Any, buf: Any) -> int:
         if t == 3 and five:
             continue
         for j in range(2):
-            cl, sl = math.cos(lim[k, j]), math.sin(lim[k, j])
+            cl, sl = cs[k, j, 0], cs[k, j, 1]
             a = C[M0 + 1, ni, nj] * cl - ds * C[M0 + 1, di, dj] * sl
             b = C[M0 + 2, ni, nj] * cl - ds * C[M0 + 2, di, dj] * sl
             c = C[M0, ni, nj] * cl - ds * C[M0, di, dj] * sl
@@ -227,10 +240,10 @@ def _candidates(C: Any, lim: Any, five: bool, obs_roots: Any, buf: Any) -> int:
 
 
 @_njit()
-def _partition(C: Any, lim: Any, five: bool, obs_roots: Any, buf: Any, widths: Any) -> int:
+def _partition(C: Any, cs: Any, five: bool, obs_roots: Any, buf: Any, widths: Any) -> int:
     """Sorted candidate boundaries into ``buf`` and the widths of the arcs between them
     (cyclically) into ``widths``; returns the number of arcs (one full arc without any)."""
-    m = _candidates(C, lim, five, obs_roots, buf)
+    m = _candidates(C, cs, five, obs_roots, buf)
     if m == 0:
         buf[0] = -math.pi
         widths[0] = TWO_PI
@@ -428,6 +441,7 @@ def _branch_row(
     C2: Any,
     th6: Any,
     lim: Any,
+    cs: Any,
     five: bool,
     roll: float,
     pv3: float,
@@ -447,7 +461,8 @@ def _branch_row(
 ) -> int:
     """The 8 branches' feasible arcs of one target into ``lo, hi (8, R)``, ``cnt (8,)``,
     their joint-limit-feasible widths into ``jlw (8,)``; returns the union's arc count
-    (arcs in ``ulo, uhi``). ``C2 (2, 6, 3, 3)`` and ``th6 (2,)`` per elbow sign.
+    (arcs in ``ulo, uhi``). ``C2 (2, 6, 3, 3)`` and ``th6 (2,)`` per elbow sign; ``cs`` is
+    :func:`limit_trig` of ``lim``.
 
     Also keeps, per elbow sign whose elbow angle is in its limits, the partition
     (``parts, widths_e (2, M)``, ``m_e (2,)``, M from :func:`partition_size`) and each
@@ -467,7 +482,7 @@ def _branch_row(
         C = C2[e]
         buf = parts[e]
         widths = widths_e[e]
-        m = _partition(C, lim, five, obs_roots, buf, widths)
+        m = _partition(C, cs, five, obs_roots, buf, widths)
         m_e[e] = m
         side = sides[e]
         for k in range(m):
