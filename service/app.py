@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -62,9 +63,29 @@ def stop_embedded_worker(app: FastAPI) -> None:
     app.state.worker = None
 
 
+_heap_frozen = False
+
+
+def freeze_startup_heap() -> None:
+    """Move every object alive now into the cyclic GC's permanent generation, once per process.
+
+    A large request allocates enough containers (a 20 000-target IK body decodes into about
+    60 000 dicts and lists) to trigger full collections, and each one walked the whole heap
+    of modules, pydantic models and kernels: about 150 ms of a 20 000-target request. Frozen
+    objects are not scanned again; what is garbage is collected first, so nothing is kept
+    that would otherwise be freed. A second app in the same process (tests) freezes nothing.
+    """
+    global _heap_frozen
+    if not _heap_frozen:
+        _heap_frozen = True
+        gc.collect()
+        gc.freeze()
+
+
 @asynccontextmanager
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-    """Create the data dir, warm the preset catalog, start and stop the embedded worker."""
+    """Create the data dir, warm the preset catalog, freeze the startup heap, start and stop
+    the embedded worker."""
     settings: Settings = app.state.settings
     try:
         settings.data_dir.mkdir(parents=True, exist_ok=True)
@@ -73,6 +94,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     catalog: RobotCatalog = app.state.catalog
     for name in catalog.names:
         catalog.content_hash(catalog.get(name))
+    freeze_startup_heap()
     if settings.embedded_worker:
         start_embedded_worker(app, settings)
     try:

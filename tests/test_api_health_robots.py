@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -89,3 +90,13 @@ def test_urdf_is_xml_whose_fk_matches_the_service(client):
     q = np.random.default_rng(1).uniform(-1, 1, (5, 9))
     fk_service = client.post("/v1/fk", json={"joints": q.tolist()}).json()["poses"]
     assert np.allclose(fk(chain, q), [p["matrix"] for p in fk_service], atol=1e-9)
+
+
+def test_startup_freezes_the_heap_once(make_client: ClientFactory):
+    """The lifespan moves the startup heap into the GC's permanent generation (full
+    collections during large requests then skip it), and a second app does not again."""
+    make_client()  # enters the app's lifespan
+    frozen = gc.get_freeze_count()
+    assert frozen > 0
+    make_client()
+    assert gc.get_freeze_count() == frozen
