@@ -1682,11 +1682,18 @@ def _messages(
     """The reason of every target that is not ok ("" for the others)."""
     lo, hi = abs(g.lu - g.lf), g.lu + g.lf
     msg = [""] * status.shape[0]
-    if not status.any():
+    rows = np.flatnonzero(status)
+    if not rows.size:
         return msg
-    for i in np.flatnonzero(status).tolist():
-        di = float(d[i])
-        if status[i] == 1:
+    # Python lists of the rows read: scalar reads of numpy arrays cost more than the strings
+    code = status[rows].tolist()
+    dist = d[rows].tolist()
+    ok_any = any_ok[rows].tolist()
+    step = step_fail[rows].tolist()
+    used = [(src, (a.count[rows] > 0).tolist()) for src, a in forbidden]
+    for j, i in enumerate(rows.tolist()):
+        di = dist[j]
+        if code[j] == 1:
             if di <= 1e-12:
                 msg[i] = "wrist centre at the shoulder centre: the elbow is free on a sphere"
             elif di > hi:
@@ -1700,14 +1707,14 @@ def _messages(
                     f"shoulder, the inner reach is {lo:.6f} m"
                 )
             continue
-        srcs = sorted({src for src, a in forbidden if a.count[i] > 0})
+        srcs = sorted({src for src, on in used if on[j]})
         by = f" (forbidden by {', '.join(srcs)})" if srcs else ""
-        if not any_ok[i]:
+        if not ok_any[j]:
             if alpha is not None:
                 msg[i] = f"alpha {alpha[i]:.6f} rad is outside every feasible interval{by}"
             else:
                 msg[i] = f"every alpha is forbidden{by}"
-        elif step_fail[i]:
+        elif step[j]:
             msg[i] = "no solution within max_joint_step of the seed: cannot continue smoothly"
         else:
             msg[i] = "no solution passed the forward-kinematics check"
