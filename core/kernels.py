@@ -66,6 +66,7 @@ __all__ = [
     "arm_ik_fixed_alpha_numpy",
     "arm_ik_single",
     "fk_poses",
+    "position_tolerance",
     "warmup",
 ]
 
@@ -82,7 +83,9 @@ HAVE_NUMBA: bool = numba is not None
 """True when numba is importable and the compiled kernels are used."""
 
 VERIFY_POSITION_M = 1e-9
-"""FK check: largest accepted tool position error [m] (as ``core.ik.TOLERANCES``)."""
+"""FK check: largest accepted tool position error [m] per metre of the arm's stretched
+shoulder-to-tool length, and at least this (as ``core.ik.position_tolerance``); see
+:func:`position_tolerance`."""
 VERIFY_ORIENTATION_RAD = 1e-9
 """FK check: largest accepted tool rotation error [rad] (as ``core.ik.TOLERANCES``)."""
 
@@ -530,7 +533,7 @@ def _ik_body(
         pos, rot = _verify(cv, sv, lu, lf, lh, rs, ps, T)
         pe[k, b] = pos
         re[k, b] = rot
-        ok[k, b] = pos <= _POS_TOL and rot <= _ROT_TOL
+        ok[k, b] = pos <= _POS_TOL * max(1.0, lu + lf + lh) and rot <= _ROT_TOL
 
 
 _ik_one = _jit()(_ik_body)
@@ -646,8 +649,15 @@ def arm_ik_fixed_alpha_numpy(
     q = np.where(reach[:, :, None], q, np.nan)
     pe = np.where(reach, pe, np.inf)
     re = np.where(reach, re, np.inf)
-    ok = reach & (pe <= VERIFY_POSITION_M) & (re <= VERIFY_ORIENTATION_RAD)
+    ok = reach & (pe <= position_tolerance(g)) & (re <= VERIFY_ORIENTATION_RAD)
     return q, ok, pe, re
+
+
+def position_tolerance(g: ArmGeometry) -> float:
+    """The FK check's position tolerance [m] for an arm: :data:`VERIFY_POSITION_M` per metre
+    of ``lu + lf + lh``, at least :data:`VERIFY_POSITION_M` (an elbow solved as singular
+    moves the tool by up to about ``SINGULAR_SIN`` times that length)."""
+    return VERIFY_POSITION_M * max(1.0, g.lu + g.lf + g.lh)
 
 
 def arm_ik_fixed_alpha(
@@ -673,7 +683,7 @@ def arm_ik_fixed_alpha(
         ``(q, ok, pos_err, rot_err)``: joints ``(N, 8, n)`` [rad] (n = 9 with trunk and
         shoulder, which are beta and gamma as given; else 7) in the order of
         :data:`core.ik_types.ALL_BRANCHES`, arm joints wrapped to (-pi, pi]; ``ok (N, 8)``:
-        reachable and FK within :data:`VERIFY_POSITION_M` and :data:`VERIFY_ORIENTATION_RAD`;
+        reachable and FK within :func:`position_tolerance` and :data:`VERIFY_ORIENTATION_RAD`;
         the FK errors [m] and [rad]. Unreachable rows hold NaN joints and infinite errors.
         Joint limits are not checked.
 

@@ -328,3 +328,32 @@ def test_threads_running_parallel_kernels_at_once_do_not_abort_the_process():
     )
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split() == ["workqueue", "done"]
+
+
+@pytest.mark.parametrize("scale", [1.0, 100.0])
+@pytest.mark.parametrize("compiled", [True, False])
+def test_fixed_alpha_ik_of_a_nearly_straight_elbow_at_any_scale(scale, compiled):
+    """The fixed-alpha kernels' FK check is relative to the arm's length like core.ik's: an
+    elbow with |sin th6| under SINGULAR_SIN, solved as singular, moves the tool by up to
+    about SINGULAR_SIN times the arm, which an absolute 1e-9 m rejected on a 100 m arm."""
+    from core.ik import position_tolerance
+    from core.presets import ArmLengths
+    from tests.robots import wide9
+
+    base = ArmLengths()
+    lengths = ArmLengths(*(getattr(base, f) * scale for f in ("l0", "l1", "l23", "lu", "lf", "lh")))
+    chain = wide9(lengths)
+    g = arm_geometry(chain)
+    assert g is not None
+    assert kernels.position_tolerance(g) == position_tolerance(g)
+    rng = np.random.default_rng(5)
+    q = rng.uniform(-np.pi, np.pi, (300, 9))
+    q[:, 3] = 0.0
+    q[:, 5] = 1e-10
+    T = fk(chain, q)
+    alpha, _ = alpha_of(g, q[:, 0], q[:, 1], q[:, 2:])
+    alpha = np.where(np.isnan(alpha), 0.0, alpha)  # a straight elbow: every alpha is one
+    solve = kernels.arm_ik_fixed_alpha if compiled else kernels.arm_ik_fixed_alpha_numpy
+    _, ok, pe, _ = solve(g, q[:, 0], q[:, 1], T, alpha)
+    assert ok.any(axis=1).all()
+    assert pe[ok].max() <= kernels.position_tolerance(g)
