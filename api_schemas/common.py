@@ -168,21 +168,37 @@ class Provenance(BaseModel):
 M = TypeVar("M", bound=BaseModel)
 
 
-def _field_path(loc: tuple[str | int, ...]) -> tuple[str | int, ...]:
-    return tuple(p for p in loc if not (isinstance(p, str) and p[:1].isupper()))
+def _field_path(loc: tuple[str | int, ...], data: Any, missing: bool) -> tuple[str | int, ...]:
+    """``loc`` without the union member tags that pydantic puts in it. Read along ``data``,
+    a string is kept where it is a key of the object at that point (or, last, the field a
+    ``missing`` error names), an integer where it indexes an array; anything else is a tag
+    (a model name, a discriminator value such as ``"sphere"``, a member type such as
+    ``"list[constrained-float]"``) and is dropped."""
+    out: list[str | int] = []
+    node = data
+    for k, p in enumerate(loc):
+        index = isinstance(p, int) and isinstance(node, list) and -len(node) <= p < len(node)
+        if index or (isinstance(p, str) and isinstance(node, dict) and p in node):
+            out.append(p)
+            node = node[p]
+        elif missing and k == len(loc) - 1:
+            out.append(p)
+    return tuple(out)
 
 
 def validate_model(model: type[M], data: Any) -> M:
     """Validate ``data`` as ``model``; raises :class:`InvalidRequestError` with body-relative paths.
 
-    Union member tags (capitalised model names, see the discriminated unions) are dropped
-    from the paths, so a path names only fields and indices.
+    Union member tags (model names, discriminator values, member types) are dropped from
+    the paths, so a path names only fields and indices.
     """
     try:
         return model.model_validate(data)
     except ValidationError as exc:
         errors = exc.errors(include_url=False, include_context=False)
-        raise InvalidRequestError([{**e, "loc": _field_path(e["loc"])} for e in errors]) from None
+        raise InvalidRequestError(
+            [{**e, "loc": _field_path(e["loc"], data, e["type"] == "missing")} for e in errors]
+        ) from None
 
 
 @functools.cache

@@ -40,7 +40,9 @@ class FKOptions(WireModel):
     """Every FK request field but the joint vectors."""
 
     robot: RobotRef = "mrobot9"
-    links: bool = Field(default=False, description="add every link frame (and the tool, last)")
+    links: bool = Field(
+        default=False, strict=True, description="add every link frame (and the tool, last)"
+    )
     jacobian: Literal["spatial", "body"] | None = Field(
         default=None, description="add the 6 x n Jacobian per row, rows ordered [v; w]"
     )

@@ -154,7 +154,7 @@ class IKOptions(WireModel):
         default=DEFAULT_WRIST_BEND,
         description="bound on the wrist bend |th8| [rad] (default 80 deg); null: no bound",
     )
-    random_seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = Field(
+    random_seed: Annotated[int, Field(strict=True, ge=0, le=2**63 - 1)] = Field(
         default=0, description="seed of the numerical solver's restarts (results are reproducible)"
     )
 

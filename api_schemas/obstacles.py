@@ -28,7 +28,7 @@ MAX_OBSTACLES = 64
 
 Positive = Annotated[float, Field(strict=True, gt=0.0, le=1e3, allow_inf_nan=False)]
 ObstacleId = Annotated[
-    str | int,
+    Annotated[str, Field(strict=True)] | Annotated[int, Field(strict=True)],
     Field(
         description="names the obstacle in forbidden sectors ('obstacle:<id>'); "
         "default: its index in the list"

@@ -175,7 +175,7 @@ class RobotDefinition(WireModel):
 
     name: Name
     dof: int | None = Field(
-        default=None, description="read-only: number of joints (checked if given)"
+        default=None, strict=True, description="read-only: number of joints (checked if given)"
     )
     description: str = Field(default="", max_length=2000)
     joints: list[JointDefinition] = Field(min_length=1, max_length=MAX_JOINTS)
@@ -215,8 +215,12 @@ def _robot_kind(value: Any) -> str:
     return "RobotDefinition" if isinstance(value, dict) else "RobotName"
 
 
+RefName = Annotated[str, Field(min_length=1, max_length=1024)]
+"""A preset name in a request: any name that is not a preset is a 404 listing the presets
+(the pattern of :data:`Name` binds only the names of inline definitions)."""
+
 RobotRef = Annotated[
-    Annotated[Name, Tag("RobotName")] | Annotated[RobotDefinition, Tag("RobotDefinition")],
+    Annotated[RefName, Tag("RobotName")] | Annotated[RobotDefinition, Tag("RobotDefinition")],
     Discriminator(_robot_kind),
     Field(description="a preset name (GET /v1/robots) or an inline robot definition"),
 ]

@@ -510,3 +510,51 @@ def test_ik_small_request_past_the_fast_path_is_decoded_once(client, monkeypatch
     assert len(calls) == 1
     got = r.json()
     assert got["results"] == orjson.loads(orjson.dumps(expected["results"]))
+
+
+_POSE = {"position": [0.3, 0.6, 0.3], "orientation": [0.0, 0.0, 0.0, 1.0]}
+
+
+def _locs(r) -> list[list]:
+    assert r.status_code == 422, r.text
+    return [e["loc"] for e in r.json()["detail"]]
+
+
+def test_error_paths_name_fields_not_union_members(client):
+    """422 paths hold only fields and indices: no discriminator value ("sphere") and no
+    member type ("list[constrained-float]") of a union."""
+    bad_radius = {"type": "sphere", "center": [1.0, 0.0, 0.0], "radius": 0}
+    r = client.post("/v1/ik", json={"targets": [_POSE], "obstacles": [bad_radius]})
+    assert _locs(r) == [["body", "obstacles", 0, "radius"]]
+    no_radius = {"type": "sphere", "center": [1.0, 0.0, 0.0]}
+    r = client.post("/v1/ik", json={"targets": [_POSE], "obstacles": [no_radius]})
+    assert _locs(r) == [["body", "obstacles", 0, "radius"]]
+    r = client.post("/v1/ik", json={"targets": [_POSE], "trunk": True})
+    assert {tuple(loc) for loc in _locs(r)} == {("body", "trunk")}
+
+
+def test_booleans_and_strings_are_not_integers_or_flags(client):
+    """Strict JSON types: "yes", 1 or true are not a boolean flag or an integer seed."""
+    for links in ("yes", 1, 1.0):
+        r = client.post("/v1/fk", json={"joints": [[0.0] * 9], "links": links})
+        assert _locs(r) == [["body", "links"]]
+    for seed in (True, "3"):
+        r = client.post("/v1/ik", json={"targets": [_POSE], "random_seed": seed})
+        assert _locs(r) == [["body", "random_seed"]]
+    ball = {"type": "sphere", "center": [1.0, 0.0, 0.0], "radius": 0.1, "id": True}
+    r = client.post("/v1/ik", json={"targets": [_POSE], "obstacles": [ball]})
+    assert {tuple(loc) for loc in _locs(r)} == {("body", "obstacles", 0, "id")}
+    robot = client.get("/v1/robots/mrobot9").json()
+    for dof in ("9", True):
+        r = client.post("/v1/ik", json={"targets": [_POSE], "robot": {**robot, "dof": dof}})
+        assert _locs(r) == [["body", "robot", "dof"]]
+    assert client.post("/v1/ik", json={"targets": [_POSE], "random_seed": 3}).status_code == 200
+
+
+def test_any_unknown_robot_name_is_404_listing_the_presets(client):
+    """A name that no inline definition could have (non-ASCII, longer than 64) is still an
+    unknown robot: 404 with the presets, as GET /v1/robots/{name} answers."""
+    for name in ("mröbot", "x" * 100):
+        r = client.post("/v1/ik", json={"targets": [_POSE], "robot": name})
+        assert r.status_code == 404, r.text
+        assert r.json()["available"] == ["justin9", "mrobot7", "mrobot9"]
