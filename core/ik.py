@@ -24,7 +24,9 @@ Policies (documented choices):
   :data:`BODY_NEAREST` points nearest to the policy, then points spread over the rest of
   the grid; grid points out of reach skipped) and the first feasible result is taken.
   When every try fails, the answer is the first try's (if there was one: the wrist centre
-  can be put in reach) or else the policy's. Batches of :data:`REACH_FIRST_MIN_ROWS` or
+  can be put in reach), else the nearest grid point's where the policy's is out of reach
+  and that point is not (the target is then ``infeasible``, not ``unreachable``), else the
+  policy's. Batches of :data:`REACH_FIRST_MIN_ROWS` or
   more solve the first try of a wrist centre clearly out of reach at the policy in their
   first pass; the answers are the same.
 * alpha: ``max_margin`` (default) is the centre of the widest arc in which one branch meets
@@ -1072,6 +1074,7 @@ def _retry_body(
         solved[rows[good]] = True
         first_try = (rows, sub)
     rows = np.flatnonzero(~solved)
+    nearest: tuple[NDArray[np.intp], IKBatch] | None = None
     for rank in range(min(BODY_RETRIES, bb.size)):
         rows = rows[ncand[rows] > rank]
         if not rows.size:
@@ -1079,6 +1082,8 @@ def _retry_body(
         k = order[rows, rank]
         idx = pending[rows]
         sub = _ClosedForm(chain, g, targets.rows(idx), B[rows, k], G[rows, k], opts.rows(idx)).run()
+        if rank == 0:
+            nearest = (rows, sub)
         good = sub.status == 0
         if np.any(good):
             parts.append((idx[good], sub.take(np.flatnonzero(good))))
@@ -1091,6 +1096,18 @@ def _retry_body(
         failed = np.flatnonzero(~solved[tried])
         if failed.size:
             parts.append((pending[tried[failed]], sub.take(failed)))
+    if nearest is not None:
+        # without a first try, a target out of reach at the policy's body angles but in
+        # reach at the nearest grid point is answered there: "infeasible" and why, not
+        # "unreachable" (which says that no body angle the service may choose reaches it)
+        tried, sub = nearest
+        had_first = np.zeros(P, dtype=bool)
+        if first_try is not None:
+            had_first[first_try[0]] = True
+        keep = ~solved[tried] & ~had_first[tried] & (sub.status != 1)
+        keep &= batch.status[pending[tried]] == 1
+        if np.any(keep):
+            parts.append((pending[tried[keep]], sub.take(np.flatnonzero(keep))))
     # the batch is the first pass's, which only solve_batch holds
     return _canonical_sources(chain, opts.obstacles, batch.replace_rows(parts, in_place=True))
 

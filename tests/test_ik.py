@@ -718,3 +718,31 @@ def test_a_target_has_the_same_wire_answer_in_a_batch_and_alone():
     for i in range(len(t)):
         alone = orjson.loads(ik_results_json(solve_batch(chain, t.rows(np.array([i])))))
         assert alone == [batch[i]], i
+
+
+def test_a_target_in_reach_at_some_trunk_angle_is_not_unreachable():
+    """A nearly stretched 5-D target, too far at the policy's trunk angle and in reach at
+    others but feasible at none (wrist bend 0.3 rad), is "infeasible" with its sources,
+    alone and inside a batch that moves out-of-reach rows in the first pass; it was
+    "unreachable", which says that no trunk angle the service may choose reaches it."""
+    from core.ik import REACH_FIRST_MIN_ROWS
+
+    chain = mrobot9()
+    P = [0.10484129903532785, 0.14341519064246455, 1.1204873713922883]
+    az, el = -1.20643342604378, 0.40600633286633836
+    alone = solve_batch(chain, Targets.from_5d(np.array([P]), az, el), wrist_bend=0.3)
+    assert alone.status.tolist() == [2], alone.message
+    assert alone.message[0].startswith("every alpha is forbidden (forbidden by joint:")
+    at = solve_batch(
+        chain, Targets.from_5d(np.array([P]), az, el), wrist_bend=0.3, trunk=alone.trunk[0]
+    )
+    assert at.status.tolist() == [2]  # in reach at the reported trunk angle
+    rng = np.random.default_rng(0)
+    n = REACH_FIRST_MIN_ROWS
+    PP = np.vstack([rng.uniform(-0.5, 0.5, (n, 3)) + np.array([0.0, 0.6, 0.5]), [P]])
+    AZ = np.r_[rng.uniform(-3, 3, n), az]
+    EL = np.r_[rng.uniform(-1, 1, n), el]
+    batch = solve_batch(chain, Targets.from_5d(PP, AZ, EL), wrist_bend=0.3)
+    assert batch.status[-1] == 2
+    assert batch.message[-1] == alone.message[0]
+    assert batch.trunk[-1] == alone.trunk[0]
