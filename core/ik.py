@@ -40,6 +40,7 @@ Policies (documented choices):
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from functools import cached_property
@@ -107,6 +108,22 @@ TOLERANCES: dict[str, float] = {
 }
 """Tolerances of the closed-form solver (reported as provenance). The FK check's position
 tolerance grows with arms longer than 1 m (:func:`position_tolerance`)."""
+
+
+def fold_wrist_bend(lo: float, hi: float, bend: float) -> tuple[float, float]:
+    """The wrist-pitch limits ``[lo, hi]`` [rad] with the wrist bend ``|th8| <= bend``
+    folded in: their overlap with ``[-bend, bend]``, or, where they do not overlap it, with
+    the shift of it by a multiple of 2 pi that overlaps them most (limits given as
+    ``[-100, 100]`` deg + 2 pi bound the same joint). Empty (lo > hi) when none overlaps."""
+    a, b = max(lo, -bend), min(hi, bend)
+    if b >= a:
+        return a, b
+    best = (a, b)
+    for k in range(math.floor((lo - bend) / TWO_PI), math.ceil((hi + bend) / TWO_PI) + 1):
+        a, b = max(lo, k * TWO_PI - bend), min(hi, k * TWO_PI + bend)
+        if b >= a and (best[1] < best[0] or b - a > best[1] - best[0]):
+            best = (a, b)
+    return best
 
 
 def position_tolerance(g: ArmGeometry) -> float:
@@ -1129,8 +1146,7 @@ class _ClosedForm:
         self.beta, self.gamma = beta, gamma
         lim = chain.limits[g.arm_offset :].copy()
         if opts.wrist_bend is not None:
-            lim[5, 0] = max(lim[5, 0], -opts.wrist_bend)
-            lim[5, 1] = min(lim[5, 1], opts.wrist_bend)
+            lim[5] = fold_wrist_bend(lim[5, 0], lim[5, 1], opts.wrist_bend)
         self.lim = lim
         self.prev = None if opts.seeds is None else opts.seeds[:, g.arm_offset :]
         self.compiled = sector_kernel.HAVE_NUMBA and COMPILED

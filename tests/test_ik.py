@@ -746,3 +746,30 @@ def test_a_target_in_reach_at_some_trunk_angle_is_not_unreachable():
     assert batch.status[-1] == 2
     assert batch.message[-1] == alone.message[0]
     assert batch.trunk[-1] == alone.trunk[0]
+
+
+@pytest.mark.parametrize("shift", [2 * np.pi, -2 * np.pi])
+def test_the_wrist_bend_folds_into_wrist_pitch_limits_given_a_turn_away(shift):
+    """Wrist-pitch limits given as the preset's shifted by a full turn bound the same joint:
+    the wrist bend folds into them at that turn (it emptied them, and every target came
+    back infeasible), and the solutions are the same up to that turn."""
+    from core.ik import fold_wrist_bend
+
+    chain = mrobot9()
+    lim = chain.limits.copy()
+    lim[7] += shift
+    shifted = chain.with_limits(lim)
+    lo, hi = fold_wrist_bend(lim[7, 0], lim[7, 1], 1.3)
+    assert (lo, hi) == (max(lim[7, 0], shift - 1.3), min(lim[7, 1], shift + 1.3))
+    rng = np.random.default_rng(3)
+    q = rng.uniform(chain.limits[:, 0] * 0.8, chain.limits[:, 1] * 0.8, (40, 9))
+    t = Targets.from_poses(fk(chain, q))
+    a = solve_batch(chain, t, trunk=q[:, 0], shoulder=q[:, 1])
+    b = solve_batch(shifted, t, trunk=q[:, 0], shoulder=q[:, 1])
+    assert (a.status == 0).sum() >= 20
+    assert np.array_equal(a.status, b.status)
+    ok = a.status == 0
+    d = np.mod(b.joints[ok, 0] - a.joints[ok, 0] + np.pi, 2 * np.pi) - np.pi
+    assert np.abs(d).max() < 1e-9
+    th8 = b.joints[ok, 0, 7]
+    assert np.all((th8 >= lim[7, 0] - 1e-9) & (th8 <= lim[7, 1] + 1e-9))
