@@ -69,11 +69,13 @@ _heap_frozen = False
 def freeze_startup_heap() -> None:
     """Move every object alive now into the cyclic GC's permanent generation, once per process.
 
-    A large request allocates enough containers (a 20 000-target IK body decodes into about
-    60 000 dicts and lists) to trigger full collections, and each one walked the whole heap
-    of modules, pydantic models and kernels: about 150 ms of a 20 000-target request. Frozen
-    objects are not scanned again; what is garbage is collected first, so nothing is kept
-    that would otherwise be freed. A second app in the same process (tests) freezes nothing.
+    A full collection walks every tracked object: after the first IK request about 180 000
+    (modules, pydantic models, numba's dispatchers), 96 ms on this project's 2-core test
+    machine, spent on whichever request triggers it, on the event loop for the small
+    requests that the fast path answers there (the IK and FK batch paths pause the
+    collector, :func:`service.kinematics.collector_paused`). Frozen objects are not walked
+    again; what is garbage is collected first, so nothing is kept that would otherwise be
+    freed. A second app in the same process (tests) freezes nothing.
     """
     global _heap_frozen
     if not _heap_frozen:
