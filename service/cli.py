@@ -134,7 +134,12 @@ def _compute(args: argparse.Namespace) -> int:
             if args.command == "fk":
                 out = forward_kinematics(body, catalog=catalog, max_rows=settings.max_targets)
             else:
-                out = inverse_kinematics(body, catalog=catalog, max_targets=settings.max_targets)
+                out = inverse_kinematics(
+                    body,
+                    catalog=catalog,
+                    max_targets=settings.max_targets,
+                    max_numerical=settings.max_numerical_targets,
+                )
     except (SchemaError, BodyDecodeError, MRobotError) as exc:
         payload = error_payload(exc)
         if payload is None:

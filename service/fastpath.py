@@ -68,7 +68,12 @@ def _answer(scope: Scope, path: str, body: bytes) -> bytes | None:
         limit = state.settings.max_targets
         if path == "/v1/fk":
             return dump_json(forward_kinematics(body, catalog=state.catalog, max_rows=limit))
-        plan = plan_ik(body, catalog=state.catalog, max_targets=limit)
+        plan = plan_ik(
+            body,
+            catalog=state.catalog,
+            max_targets=limit,
+            max_numerical=state.settings.max_numerical_targets,
+        )
     except Exception:  # the route gives the error its status and message
         return None
     if not plan.cheap:

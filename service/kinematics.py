@@ -12,6 +12,7 @@ from typing import Any
 import orjson
 
 from api_schemas.common import provenance
+from api_schemas.errors import LimitError
 from api_schemas.fk import check_width, fk_response, parse_fk_request
 from api_schemas.ik import IKCall, ik_call, ik_results, parse_ik_request
 from api_schemas.ik_json import ik_results_json
@@ -23,6 +24,7 @@ from core.chain import Chain
 from core.kernels import fk_poses
 from service.catalog import RobotCatalog
 from service.errors import BodyDecodeError
+from service.settings import DEFAULT_MAX_NUMERICAL_TARGETS
 
 __all__ = [
     "FK_SOLVER",
@@ -115,12 +117,24 @@ INLINE_MAX_BODY = 8192
 """Request bodies up to this many bytes are decoded and validated without a thread hop."""
 
 
-def plan_ik(body: bytes, *, catalog: RobotCatalog, max_targets: int) -> IKPlan:
-    """Decode and validate an IK body, resolve its robot and options."""
+def plan_ik(
+    body: bytes,
+    *,
+    catalog: RobotCatalog,
+    max_targets: int,
+    max_numerical: int = DEFAULT_MAX_NUMERICAL_TARGETS,
+) -> IKPlan:
+    """Decode and validate an IK body, resolve its robot and options; a robot that only
+    numerical IK solves takes at most ``max_numerical`` targets (:class:`LimitError`)."""
     query = parse_ik_request(decode_json(body), max_targets=max_targets)
     chain = resolve_robot(query.options.robot, catalog.get)
     call = ik_call(query, chain)
-    return IKPlan(call, arm_geometry(call.chain) is not None, catalog)
+    closed_form = arm_geometry(call.chain) is not None
+    if not closed_form and len(call.targets) > max_numerical:
+        raise LimitError(
+            "targets", len(call.targets), max_numerical, setting="MROBOT_MAX_NUMERICAL_TARGETS"
+        )
+    return IKPlan(call, closed_form, catalog)
 
 
 def run_ik(plan: IKPlan) -> dict[str, Any]:
@@ -144,6 +158,13 @@ def run_ik(plan: IKPlan) -> dict[str, Any]:
     }
 
 
-def inverse_kinematics(body: bytes, *, catalog: RobotCatalog, max_targets: int) -> dict[str, Any]:
+def inverse_kinematics(
+    body: bytes,
+    *,
+    catalog: RobotCatalog,
+    max_targets: int,
+    max_numerical: int = DEFAULT_MAX_NUMERICAL_TARGETS,
+) -> dict[str, Any]:
     """``POST /v1/ik``: one result per target with status, solutions and alpha intervals."""
-    return run_ik(plan_ik(body, catalog=catalog, max_targets=max_targets))
+    plan = plan_ik(body, catalog=catalog, max_targets=max_targets, max_numerical=max_numerical)
+    return run_ik(plan)

@@ -20,6 +20,10 @@ def _cpu_count() -> int:
     return default_workers()
 
 
+DEFAULT_MAX_NUMERICAL_TARGETS = 1000
+"""The default of ``MROBOT_MAX_NUMERICAL_TARGETS``."""
+
+
 class Settings(BaseSettings):
     """Configuration of the API process (and, later, its embedded worker)."""
 
@@ -35,6 +39,12 @@ class Settings(BaseSettings):
     )
     max_targets: int = Field(
         default=50_000, ge=1, description="most IK targets / FK rows per request"
+    )
+    max_numerical_targets: int = Field(
+        default=DEFAULT_MAX_NUMERICAL_TARGETS,
+        ge=1,
+        description="most IK targets per request for robots solved by numerical IK "
+        "(up to about 0.3 s of CPU each when out of reach; 413 above)",
     )
     max_body_bytes: int = Field(
         default=16 * 1024 * 1024, ge=1024, description="largest request body [bytes]"

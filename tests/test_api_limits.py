@@ -45,6 +45,23 @@ def test_too_many_targets_is_413_with_limit(make_client: ClientFactory):
     assert c.post("/v1/ik", json={"targets": [t] * 10}).status_code == 200
 
 
+def test_numerical_ik_targets_have_their_own_limit(make_client: ClientFactory):
+    """A robot that only numerical IK solves (8 of mrobot9's joints) takes at most
+    MROBOT_MAX_NUMERICAL_TARGETS targets (413 naming it); closed-form robots are not bound."""
+    c = make_client(max_numerical_targets=2)
+    t = pose_targets(preset("mrobot9"), reachable_q(n=1))[0]
+    d = c.get("/v1/robots/mrobot9").json()
+    eight = {**d, "joints": d["joints"][:8], "links": d["links"][:8]}
+    del eight["dof"]
+    r = c.post("/v1/ik", json={"targets": [t] * 3, "robot": eight})
+    assert r.status_code == 413
+    assert "MROBOT_MAX_NUMERICAL_TARGETS" in r.json()["detail"]
+    r = c.post("/v1/ik", json={"targets": [t] * 2, "robot": eight})
+    assert r.status_code == 200
+    assert r.json()["provenance"]["solver"] == "numerical"
+    assert c.post("/v1/ik", json={"targets": [t] * 3}).status_code == 200
+
+
 def test_bad_content_length_is_400(make_client: ClientFactory):
     """A non-numeric Content-Length is a 400."""
     c = make_client()

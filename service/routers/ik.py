@@ -34,7 +34,10 @@ async def post_ik(request: Request) -> JSONBytesResponse:
         return await run_in_threadpool(_run, plan)
     body = await request.body()
     state = request.app.state
-    return await run_in_threadpool(_solve, body, state.catalog, state.settings.max_targets)
+    settings = state.settings
+    return await run_in_threadpool(
+        _solve, body, state.catalog, settings.max_targets, settings.max_numerical_targets
+    )
 
 
 def _run(plan: IKPlan) -> JSONBytesResponse:
@@ -42,6 +45,11 @@ def _run(plan: IKPlan) -> JSONBytesResponse:
         return JSONBytesResponse(run_ik(plan))
 
 
-def _solve(body: bytes, catalog: RobotCatalog, max_targets: int) -> JSONBytesResponse:
+def _solve(
+    body: bytes, catalog: RobotCatalog, max_targets: int, max_numerical: int
+) -> JSONBytesResponse:
     with collector_paused():
-        return JSONBytesResponse(inverse_kinematics(body, catalog=catalog, max_targets=max_targets))
+        out = inverse_kinematics(
+            body, catalog=catalog, max_targets=max_targets, max_numerical=max_numerical
+        )
+        return JSONBytesResponse(out)
