@@ -115,6 +115,8 @@ environment (pydantic-settings, prefix MROBOT_):
   MROBOT_QUEUE_URL       job queue: redis://host:6379/0; unset = SQLite under the data dir
   MROBOT_API_TOKEN       when set, /v1 requests need 'Authorization: Bearer <token>'
   MROBOT_MAX_TARGETS     most IK targets / FK joint rows per request (default 50000; 413 above)
+  MROBOT_MAX_NUMERICAL_TARGETS  most IK targets per request for a robot solved by numerical
+                         IK (default 1000; 413 above)
   MROBOT_MAX_BODY_BYTES  largest request body in bytes (default 16777216; 413 above)
   MROBOT_LOG_LEVEL       critical|error|warning|info|debug|trace (default info)
   MROBOT_WORKERS         uvicorn worker processes (default 1; --workers overrides)
