@@ -168,20 +168,34 @@ class Provenance(BaseModel):
 M = TypeVar("M", bound=BaseModel)
 
 
+_TYPE_TAGS = frozenset({"str", "int", "float", "bool", "none", "bytes"})
+"""Member types of a smart union as pydantic names them in a location (with ``[`` or
+``-`` in the others: ``list[constrained-float]``); no field of the API is named so."""
+
+
+def _is_tag(p: str, node: Any, more: bool) -> bool:
+    """Whether the location part ``p`` is a union member tag: a model name (capitalised,
+    no field is), a member type, or the discriminator value of the object at ``node``."""
+    if p[:1].isupper() or "[" in p or "-" in p or p in _TYPE_TAGS:
+        return True
+    return more and isinstance(node, dict) and p == node.get("type")
+
+
 def _field_path(loc: tuple[str | int, ...], data: Any, missing: bool) -> tuple[str | int, ...]:
-    """``loc`` without the union member tags that pydantic puts in it. Read along ``data``,
-    a string is kept where it is a key of the object at that point (or, last, the field a
-    ``missing`` error names), an integer where it indexes an array; anything else is a tag
-    (a model name, a discriminator value such as ``"sphere"``, a member type such as
-    ``"list[constrained-float]"``) and is dropped."""
+    """``loc`` without the union member tags that pydantic puts in it (:func:`_is_tag`),
+    read along ``data``: a string is kept where it is a key of the object at that point
+    (or, last, the field a ``missing`` error names), an integer where it indexes an array."""
     out: list[str | int] = []
     node = data
     for k, p in enumerate(loc):
+        more = k < len(loc) - 1
+        if isinstance(p, str) and _is_tag(p, node, more):
+            continue
         index = isinstance(p, int) and isinstance(node, list) and -len(node) <= p < len(node)
         if index or (isinstance(p, str) and isinstance(node, dict) and p in node):
             out.append(p)
             node = node[p]
-        elif missing and k == len(loc) - 1:
+        elif missing and not more:
             out.append(p)
     return tuple(out)
 

@@ -114,7 +114,11 @@ def fold_wrist_bend(lo: float, hi: float, bend: float) -> tuple[float, float]:
     """The wrist-pitch limits ``[lo, hi]`` [rad] with the wrist bend ``|th8| <= bend``
     folded in: their overlap with ``[-bend, bend]``, or, where they do not overlap it, with
     the shift of it by a multiple of 2 pi that overlaps them most (limits given as
-    ``[-100, 100]`` deg + 2 pi bound the same joint). Empty (lo > hi) when none overlaps."""
+    ``[-100, 100]`` deg + 2 pi bound the same joint). Empty (lo > hi) when none overlaps;
+    unchanged for a bend of pi or more, which bounds nothing. Limits that overlap two
+    shifts keep one part (one interval per joint), the unshifted one where it overlaps."""
+    if bend >= math.pi:
+        return lo, hi
     a, b = max(lo, -bend), min(hi, bend)
     if b >= a:
         return a, b

@@ -531,6 +531,16 @@ def test_error_paths_name_fields_not_union_members(client):
     assert _locs(r) == [["body", "obstacles", 0, "radius"]]
     r = client.post("/v1/ik", json={"targets": [_POSE], "trunk": True})
     assert {tuple(loc) for loc in _locs(r)} == {("body", "trunk")}
+    # keys named like the tags do not shift the path
+    odd = {"type": "sphere", "center": "x", "radius": 0.1, "sphere": 1}
+    r = client.post("/v1/ik", json={"targets": [_POSE], "obstacles": [odd]})
+    assert sorted(map(tuple, _locs(r))) == [
+        ("body", "obstacles", 0, "center"),
+        ("body", "obstacles", 0, "sphere"),  # the extra key
+    ]
+    odd_id = {"type": "sphere", "center": [1.0, 0.0, 0.0], "radius": 0.1, "id": {"str": 1}}
+    r = client.post("/v1/ik", json={"targets": [_POSE], "obstacles": [odd_id]})
+    assert {tuple(loc) for loc in _locs(r)} == {("body", "obstacles", 0, "id")}
 
 
 def test_booleans_and_strings_are_not_integers_or_flags(client):

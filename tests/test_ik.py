@@ -761,6 +761,7 @@ def test_the_wrist_bend_folds_into_wrist_pitch_limits_given_a_turn_away(shift):
     shifted = chain.with_limits(lim)
     lo, hi = fold_wrist_bend(lim[7, 0], lim[7, 1], 1.3)
     assert (lo, hi) == (max(lim[7, 0], shift - 1.3), min(lim[7, 1], shift + 1.3))
+    assert fold_wrist_bend(-1.0, 4.0, np.pi) == (-1.0, 4.0)  # a bend of pi bounds nothing
     rng = np.random.default_rng(3)
     q = rng.uniform(chain.limits[:, 0] * 0.8, chain.limits[:, 1] * 0.8, (40, 9))
     t = Targets.from_poses(fk(chain, q))
