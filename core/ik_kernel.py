@@ -524,8 +524,8 @@ def _finish_kernel(
     n_obs = obs_kind.shape[0]
     M = partition_size(obs_roots[0]) if N else 1
     cs = limit_trig(lim)
-    # rows in chunks of FINISH_CHUNK with one set of scratch arrays per chunk (an allocation
-    # per row and array cost about a tenth of the pass)
+    # rows in chunks of FINISH_CHUNK with one set of scratch arrays per chunk (the serial
+    # pass allocated 47 arrays per row, NUMBA_NRT_STATS)
     for chunk in _prange((N + FINISH_CHUNK - 1) // FINISH_CHUNK):
         jlw = np.empty(8)
         lo8 = np.empty((8, R))
