@@ -66,6 +66,7 @@ from core.chain import Chain
 from core.errors import InputError
 from core.ik_types import ALL_BRANCHES, Branch, IKResult, IKSolution, IKStatus, Sector, Targets
 from core.intervals import member, partition, runs, union
+from core.kernels import position_tolerance
 from core.obstacles import Obstacle
 from core.presets import DEFAULT_WRIST_BEND
 from core.redundancy import (
@@ -128,18 +129,6 @@ def fold_wrist_bend(lo: float, hi: float, bend: float) -> tuple[float, float]:
         if b >= a and (best[1] < best[0] or b - a > best[1] - best[0]):
             best = (a, b)
     return best
-
-
-def position_tolerance(g: ArmGeometry) -> float:
-    """The FK check's position tolerance [m] for an arm: ``verify_position_m`` per metre of
-    its stretched shoulder-to-tool length ``lu + lf + lh``, and never less than
-    ``verify_position_m``.
-
-    The check is relative because the solution's error is: an elbow with
-    |sin th6| < :data:`core.arm.SINGULAR_SIN` is solved as singular, which moves the tool by
-    up to about ``SINGULAR_SIN`` times that length.
-    """
-    return TOLERANCES["verify_position_m"] * max(1.0, g.lu + g.lf + g.lh)
 
 
 def tolerances(chain: Chain) -> dict[str, float]:
@@ -999,12 +988,17 @@ def _out_of_reach(g: ArmGeometry, wrist: Array, beta: Array, gamma: Array) -> ND
     return (d > r_hi + slack) | (d < r_lo - slack)
 
 
+def _limit_sources(names: Sequence[str]) -> list[str]:
+    """The forbidden-source names of the joints ``names``' limits: lower, then upper."""
+    return [f"joint:{n}:{side}" for n in names for side in ("lower", "upper")]
+
+
 def _canonical_sources(chain: Chain, obstacles: Sequence[Obstacle], b: IKBatch) -> IKBatch:
     """``b`` with its forbidden sources in the order a first pass lists them: the chain's
     joints in order, lower before upper, then the obstacles in request order. A merge of
     retried rows appends the sources new to the batch; sorted, a target's sectors come in
     the same order whatever its batch."""
-    keys = [f"joint:{n}:{s}" for n in chain.joint_names for s in ("lower", "upper")]
+    keys = _limit_sources(chain.joint_names)
     keys += [f"obstacle:{ob.id}" for ob in obstacles]
     rank = {k: i for i, k in reversed(list(enumerate(keys)))}
     forbidden = sorted(b.forbidden, key=lambda kv: rank.get(kv[0], len(keys)))
@@ -1799,12 +1793,8 @@ def _compiled_constants(chain: Chain, g: ArmGeometry) -> dict[str, Any]:
         "no_kinds": np.zeros(0, np.int64),
         "no_data": np.zeros((0, 17)),
         "no_seeds": np.zeros((0, chain.dof)),
-        "body_sources": [
-            f"joint:{names[k]}:{side}" for k in range(o) for side in ("lower", "upper")
-        ],
-        "joint_sources": [
-            f"joint:{names[o + k]}:{side}" for k in range(7) for side in ("lower", "upper")
-        ],
+        "body_sources": _limit_sources(names[:o]),
+        "joint_sources": _limit_sources(names[o : o + 7]),
     }
     chain.memo[key] = const
     return const

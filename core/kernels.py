@@ -84,8 +84,8 @@ HAVE_NUMBA: bool = numba is not None
 
 VERIFY_POSITION_M = 1e-9
 """FK check: largest accepted tool position error [m] per metre of the arm's stretched
-shoulder-to-tool length, and at least this (as ``core.ik.position_tolerance``); see
-:func:`position_tolerance`."""
+shoulder-to-tool length, and at least this (:func:`position_tolerance`; the value of
+``core.ik.TOLERANCES["verify_position_m"]``)."""
 VERIFY_ORIENTATION_RAD = 1e-9
 """FK check: largest accepted tool rotation error [rad] (as ``core.ik.TOLERANCES``)."""
 
@@ -654,9 +654,15 @@ def arm_ik_fixed_alpha_numpy(
 
 
 def position_tolerance(g: ArmGeometry) -> float:
-    """The FK check's position tolerance [m] for an arm: :data:`VERIFY_POSITION_M` per metre
-    of ``lu + lf + lh``, at least :data:`VERIFY_POSITION_M` (an elbow solved as singular
-    moves the tool by up to about ``SINGULAR_SIN`` times that length)."""
+    """The FK check's position tolerance [m] for an arm, in these kernels and in
+    :mod:`core.ik`: :data:`VERIFY_POSITION_M` per metre of its stretched shoulder-to-tool
+    length ``lu + lf + lh``, and never less than :data:`VERIFY_POSITION_M`.
+
+    The check is relative because the solution's error is: an elbow with
+    |sin th6| < :data:`core.arm.SINGULAR_SIN` is solved as singular, which moves the tool by
+    up to about ``SINGULAR_SIN`` times that length. (The compiled check in ``_ik_body``
+    computes the same from its geometry vector.)
+    """
     return VERIFY_POSITION_M * max(1.0, g.lu + g.lf + g.lh)
 
 
