@@ -6,8 +6,10 @@ import gc
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from functools import partial
 
 from fastapi import APIRouter, FastAPI
+from starlette.types import Receive, Scope, Send
 
 from api_schemas.common import package_version
 from api_schemas.fk import FKRequest
@@ -25,7 +27,7 @@ from service.readiness import default_checks, queue_reachable
 from service.routers import fk, health, ik, jobs, reports, robots, trajectories, viewer
 from service.settings import Settings
 
-__all__ = ["create_app", "embedded_consumer"]
+__all__ = ["MRobotApp", "create_app", "embedded_consumer"]
 
 log = logging.getLogger("mrobot.service")
 
@@ -105,10 +107,26 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         stop_embedded_worker(app)
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
+class MRobotApp(FastAPI):
+    """FastAPI with :class:`~service.fastpath.KinematicsFastPath` in front of its whole
+    stack (its error, body-limit and telemetry middlewares, ours, the router): small FK and
+    IK requests, the latency-critical ones, are answered before any of it. Everything
+    else, and every request the fast path declines, runs through FastAPI as usual."""
+
+    fast_path: KinematicsFastPath | None = None
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        """Serve through the fast path once it is installed, else as FastAPI."""
+        if self.fast_path is None:
+            await super().__call__(scope, receive, send)
+        else:
+            await self.fast_path(scope, receive, send)
+
+
+def create_app(settings: Settings | None = None) -> MRobotApp:
     """Build the app; settings default to the ``MROBOT_*`` environment."""
     settings = settings or Settings()
-    app = FastAPI(
+    app = MRobotApp(
         title="mrobot",
         version=package_version(),
         description=DESCRIPTION,
@@ -131,9 +149,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     v1.include_router(reports.router)
     app.include_router(v1)
     app.include_router(viewer.router)
-    app.add_middleware(KinematicsFastPath)  # innermost of ours: after the token and size
     app.add_middleware(BodySizeLimit, max_body_bytes=settings.max_body_bytes)
     token = settings.api_token.get_secret_value() if settings.api_token is not None else None
     app.add_middleware(BearerTokenAuth, token=token)  # outermost: before anything else
+    app.fast_path = KinematicsFastPath(  # in front of it all, with the same two checks
+        partial(FastAPI.__call__, app),
+        state=app.state,
+        token=token,
+        max_body_bytes=settings.max_body_bytes,
+    )
     install_openapi(app, [FKRequest, IKRequest, JobRequest])
     return app

@@ -17,7 +17,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from service.responses import send_json
 
-__all__ = ["SCHEME_NAME", "BearerTokenAuth", "protected", "route_path"]
+__all__ = ["SCHEME_NAME", "BearerTokenAuth", "has_token", "protected", "route_path"]
 
 SCHEME_NAME = "HTTPBearer"
 """Name of the security scheme in the OpenAPI document."""
@@ -38,6 +38,21 @@ def route_path(scope: Scope) -> str:
     return get_route_path(scope)
 
 
+def has_token(scope: Scope, expected: bytes | None) -> bool:
+    """Whether the request carries ``Authorization: Bearer <expected>`` (constant-time
+    comparison); always True when no token is configured (``expected`` None)."""
+    if expected is None:
+        return True
+    given = b""
+    for name, value in scope["headers"]:
+        if name == b"authorization":
+            scheme, _, credentials = value.partition(b" ")
+            if scheme.lower() == b"bearer":
+                given = credentials.strip()
+            break
+    return bool(given) and hmac.compare_digest(given, expected)
+
+
 class BearerTokenAuth:
     """Answer 401 to ``/v1`` requests without ``Authorization: Bearer <token>``."""
 
@@ -50,14 +65,7 @@ class BearerTokenAuth:
         if self.expected is None or scope["type"] != "http" or not protected(route_path(scope)):
             await self.app(scope, receive, send)
             return
-        given = b""
-        for name, value in scope["headers"]:
-            if name == b"authorization":
-                scheme, _, credentials = value.partition(b" ")
-                if scheme.lower() == b"bearer":
-                    given = credentials.strip()
-                break
-        if given and hmac.compare_digest(given, self.expected):
+        if has_token(scope, self.expected):
             await self.app(scope, receive, send)
             return
         await send_json(send, 401, _UNAUTHORIZED, extra_headers=_CHALLENGE)

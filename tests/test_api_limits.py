@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import orjson
+
 from core.presets import preset
 from tests.api_helpers import ClientFactory, pose_targets, reachable_q
 
@@ -15,6 +17,27 @@ def test_declared_body_over_limit_is_413_before_parsing(make_client: ClientFacto
     assert c.get("/healthz").status_code == 200
     ok = {"targets": pose_targets(preset("mrobot9"), reachable_q(n=1))}
     assert c.post("/v1/ik", json=ok).status_code == 200
+
+
+def test_small_valid_body_over_a_lower_limit_is_413(make_client: ClientFactory):
+    """A limit below the fast path's body size holds there too: a valid IK or FK body of
+    a few targets but more bytes than MROBOT_MAX_BODY_BYTES is a 413, not an answer."""
+    from service.kinematics import INLINE_MAX_BODY, INLINE_MAX_TARGETS
+
+    c = make_client(max_body_bytes=1024)
+    chain = preset("mrobot9")
+    q = reachable_q(n=INLINE_MAX_TARGETS)
+    ik = orjson.dumps({"targets": pose_targets(chain, q)})
+    fk = orjson.dumps({"joints": q.tolist()})
+    for path, body in (("/v1/ik", ik), ("/v1/fk", fk)):
+        assert 1024 < len(body) <= INLINE_MAX_BODY
+        r = c.post(path, content=body, headers={"content-type": "application/json"})
+        assert r.status_code == 413, r.text
+        assert "1024" in r.json()["detail"]
+    small = orjson.dumps({"targets": pose_targets(chain, q[:1])})
+    assert len(small) <= 1024
+    r = c.post("/v1/ik", content=small, headers={"content-type": "application/json"})
+    assert r.status_code == 200
 
 
 def test_streamed_body_over_limit_is_413(make_client: ClientFactory):
