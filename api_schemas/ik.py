@@ -34,7 +34,7 @@ from api_schemas.robots import RobotRef
 from core.chain import Chain
 from core.errors import ChainError
 from core.ik import STATUS_CODES, IKBatch
-from core.ik_types import IKResult, Targets
+from core.ik_types import FEW_TARGETS, IKResult, Targets
 from core.presets import DEFAULT_WRIST_BEND
 from core.se3 import row_norms
 
@@ -278,6 +278,14 @@ def _unit_quaternions(raw: list[Any]) -> Array | None:
     q = numeric_array(raw, (4,), 2.0)
     if q is None:
         return None
+    if q.shape[0] <= FEW_TARGETS:  # the same operations in floats (the same bits)
+        rows = []
+        for x, y, z, w in q.tolist():
+            n = math.sqrt(x * x + y * y + z * z + w * w)
+            if not abs(n - 1.0) <= UNIT_TOLERANCE:
+                return None
+            rows.append([x / n, y / n, z / n, w / n])
+        return np.array(rows, dtype=np.float64)
     norm = row_norms(q)
     if not (np.abs(norm - 1.0) <= UNIT_TOLERANCE).all():
         return None

@@ -7,6 +7,7 @@ their sources.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -14,7 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from core.errors import InputError
-from core.se3 import matrix_from_quat, row_norms
+from core.se3 import matrix_from_quat, matrix_rows, row_norms
 
 __all__ = [
     "Branch",
@@ -187,6 +188,10 @@ class Targets:
         q = np.atleast_2d(np.asarray(quat_xyzw, dtype=np.float64))
         if p.shape[1:] != (3,) or q.shape != (p.shape[0], 4):
             raise InputError("position must be (N, 3) and quaternion (N, 4)", field="targets")
+        if p.shape[0] <= FEW_TARGETS:
+            few = _few_position_quat(p, q)
+            if few is not None:
+                return few
         _finite(p, "position")
         _finite(q, "orientation")
         nrm = row_norms(q)
@@ -236,6 +241,33 @@ class Targets:
             np.concatenate([t.hand for t in parts]),
             np.concatenate([t.hand_roll for t in parts]),
         )
+
+
+FEW_TARGETS = 8
+"""Up to this many targets, :meth:`Targets.from_position_quat` works in Python floats: the
+same operations in the same order as its array code, so the same bits, and cheaper than
+some twenty numpy calls on tiny arrays."""
+
+
+def _few_position_quat(p: Array, q: Array) -> Targets | None:
+    """:meth:`Targets.from_position_quat` of a few rows in floats; ``None`` where a value is
+    not finite or a quaternion is zero (the array code then raises the error)."""
+    isfinite = math.isfinite
+    rows = []
+    for x, y, z, w in q.tolist():
+        # x*x + y*y + z*z + w*w, left to right: the order of np.add.reduce over 4 values
+        n = math.sqrt(x * x + y * y + z * z + w * w)
+        if not (isfinite(x) and isfinite(y) and isfinite(z) and isfinite(w)) or n < 1e-9:
+            return None
+        rows.append(matrix_rows(x / n, y / n, z / n, w / n))
+    P = p.tolist()
+    if not all(isfinite(v) for r in P for v in r):
+        return None
+    R = np.array(rows, dtype=np.float64)
+    N = len(P)
+    return Targets(
+        np.array(P, dtype=np.float64), R, np.zeros(N, bool), R[:, :, 1].copy(), np.zeros(N)
+    )
 
 
 def _finite(a: Array, name: str) -> None:

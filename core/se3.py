@@ -15,6 +15,7 @@ __all__ = [
     "adjoint",
     "hat",
     "matrix_from_quat",
+    "matrix_rows",
     "quat_from_matrix",
     "rot_x",
     "rot_y",
@@ -168,7 +169,7 @@ def matrix_from_quat(q: ArrayLike) -> Array:
     """Rotation matrices from unit quaternions ``(..., 4)`` in (x, y, z, w) order."""
     q = np.asarray(q, dtype=np.float64)
     if q.size <= 32:  # a few quaternions: scalar arithmetic beats ~40 tiny array operations
-        rows = [_matrix_rows(*v) for v in q.reshape(-1, 4).tolist()]
+        rows = [matrix_rows(*v) for v in q.reshape(-1, 4).tolist()]
         return np.array(rows, dtype=np.float64).reshape(*q.shape[:-1], 3, 3)
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     R = np.empty((*q.shape[:-1], 3, 3))
@@ -184,8 +185,9 @@ def matrix_from_quat(q: ArrayLike) -> Array:
     return R
 
 
-def _matrix_rows(x: float, y: float, z: float, w: float) -> list[list[float]]:
-    """The rotation of one unit quaternion (x, y, z, w), as the same formulas in floats."""
+def matrix_rows(x: float, y: float, z: float, w: float) -> list[list[float]]:
+    """The rotation of one unit quaternion (x, y, z, w) as 3 rows of floats: the formulas of
+    :func:`matrix_from_quat`, which gives the same bits."""
     return [
         [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],

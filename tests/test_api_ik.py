@@ -406,6 +406,24 @@ def test_ik_quaternion_normalised_or_rejected(client):
     assert r.status_code == 422
 
 
+def test_few_quaternions_are_normalised_with_the_bits_of_the_array_code():
+    """A few targets' quaternions are checked and normalised in floats: the same bits, and
+    the same verdicts at the tolerance, as the rows of a larger batch."""
+    from api_schemas.ik import _unit_quaternions
+    from core.ik_types import FEW_TARGETS
+
+    rng = np.random.default_rng(8)
+    k = FEW_TARGETS + 1
+    for _ in range(300):
+        n = int(rng.integers(1, FEW_TARGETS + 1))
+        q = rng.normal(size=(n, 4))
+        q *= (1 + rng.uniform(-1.2e-3, 1.2e-3, (n, 1))) / np.linalg.norm(q, axis=1)[:, None]
+        few, many = _unit_quaternions(q.tolist()), _unit_quaternions(np.repeat(q, k, 0).tolist())
+        assert (few is None) == (many is None)
+        if few is not None:
+            assert few.tobytes() == many[::k].tobytes()
+
+
 def test_ik_bad_entry_in_large_batch_has_exact_path(client):
     """In a 3000-target batch, one bad entry is reported at its index and field."""
     t = pose_targets(MROBOT9, reachable_q(n=1))[0]

@@ -450,6 +450,33 @@ def test_bad_input_raises_input_error():
         Targets.from_position_quat([[0, 0, 0]], [[0, 0, 0, 0]])
 
 
+def test_few_targets_are_built_with_the_bits_of_the_array_code():
+    """Up to FEW_TARGETS targets, position-and-quaternion targets are built in floats; they
+    equal, bit for bit, the rows of a batch too large for that path, and bad rows raise
+    the same errors."""
+    from core.ik_types import FEW_TARGETS
+
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        n = int(rng.integers(1, FEW_TARGETS + 1))
+        p = rng.normal(size=(n, 3)) * 10 ** rng.uniform(-3, 3)
+        q = rng.normal(size=(n, 4)) * 10 ** rng.uniform(-8, 3, size=(n, 1))
+        few = Targets.from_position_quat(p, q)
+        k = FEW_TARGETS + 1  # each row repeated: the array code
+        many = Targets.from_position_quat(np.repeat(p, k, 0), np.repeat(q, k, 0))
+        for name in ("position", "rotation", "five_d", "hand", "hand_roll"):
+            a, b = getattr(few, name), getattr(many, name)[::k]
+            assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), name
+    for pos, quat, match in (
+        ([0, 0, np.nan], [0, 0, 0, 1], r"position\[0, 2\] is not finite"),
+        ([0, 0, 0], [0, np.inf, 0, 1], r"orientation\[0, 1\] is not finite"),
+        ([0, 0, 0], [0, 0, 0, 1e-12], "quaternion is zero"),
+    ):
+        for n in (1, FEW_TARGETS + 1):
+            with pytest.raises(InputError, match=match):
+                Targets.from_position_quat([pos] * n, [quat] * n)
+
+
 def test_solve_arm_matches_public_solver():
     """The low-level branch solver and the public solver agree."""
     chain = wide9()
