@@ -458,15 +458,18 @@ def ik_results_batch(batch: IKBatch) -> list[dict[str, Any]]:
     for source, arcs in batch.forbidden:
         counts = arcs.count.tolist()
         rows = [i for i, c in enumerate(counts) if c]
-        if len(rows) > _FEW_ROWS:  # one gather for the rows that have arcs
-            lo, hi = arcs.lo[rows].tolist(), arcs.hi[rows].tolist()
-        else:  # a few rows: plain slices cost less than the gather
-            lo = [arcs.lo[i, : counts[i]].tolist() for i in rows]
-            hi = [arcs.hi[i, : counts[i]].tolist() for i in rows]
-        for j, i in enumerate(rows):
-            forbidden[i].extend(
-                {"source": source, "interval": [lo[j][k], hi[j][k]]} for k in range(counts[i])
-            )
+        if not rows:
+            continue
+        if N <= _FEW_ROWS:  # a few rows: whole lists cost less than any indexing
+            lo, hi = arcs.lo.tolist(), arcs.hi.tolist()
+        else:  # one gather for the rows that have arcs
+            lo, hi = [None] * N, [None] * N
+            for i, a, b in zip(rows, arcs.lo[rows].tolist(), arcs.hi[rows].tolist(), strict=True):
+                lo[i], hi[i] = a, b
+        for i in rows:
+            lo_i, hi_i, out_i = lo[i], hi[i], forbidden[i]
+            for k in range(counts[i]):
+                out_i.append({"source": source, "interval": [lo_i[k], hi_i[k]]})
     out: list[dict[str, Any]] = []
     for i in range(N):
         sols = []

@@ -100,6 +100,9 @@ def _template_twists(g: ArmGeometry) -> Array:
     return np.array(rows + arm)
 
 
+_DEFAULT_KEY = f"arm_geometry:{1e-9}"  # the memo key of the default tolerance, formatted once
+
+
 def arm_geometry(chain: Chain, *, tol: float = 1e-9) -> ArmGeometry | None:
     """Recognise the S-R-S template in ``chain``; ``None`` if it does not match.
 
@@ -107,7 +110,7 @@ def arm_geometry(chain: Chain, *, tol: float = 1e-9) -> ArmGeometry | None:
     home tool pose must be ``(I, (0, l1+l23+lu+lf+lh, l0))``. The answer is cached on the
     (immutable) chain.
     """
-    key = f"arm_geometry:{tol}"
+    key = _DEFAULT_KEY if tol == 1e-9 else f"arm_geometry:{tol}"
     if key in chain.memo:
         cached = chain.memo[key]
         return cached if isinstance(cached, ArmGeometry) else None

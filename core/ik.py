@@ -133,12 +133,15 @@ def fold_wrist_bend(lo: float, hi: float, bend: float) -> tuple[float, float]:
 
 def tolerances(chain: Chain) -> dict[str, float]:
     """:data:`TOLERANCES` as they apply to ``chain`` (its position tolerance for a closed-form
-    arm), for provenance."""
-    out = dict(TOLERANCES)
-    g = arm_geometry(chain)
-    if g is not None:
-        out["verify_position_m"] = position_tolerance(g)
-    return out
+    arm), for provenance: a new dict on every call, from one cached on the chain."""
+    got = chain.memo.get("ik_tolerances")
+    if not isinstance(got, dict):
+        got = dict(TOLERANCES)
+        g = arm_geometry(chain)
+        if g is not None:
+            got["verify_position_m"] = position_tolerance(g)
+        chain.memo["ik_tolerances"] = got
+    return dict(got)
 
 
 COMPILED = True
@@ -478,12 +481,17 @@ def body_policy(
         beta = np.clip(seeds[:, 0], lim[0, 0], lim[0, 1]) if trunk is None else trunk
         gamma = np.clip(seeds[:, 1], lim[1, 0], lim[1, 1]) if shoulder is None else shoulder
         return beta, gamma
-    gamma = np.full(N, 0.5 * (lim[1, 0] + lim[1, 1])) if shoulder is None else shoulder
+    (t_lo, t_hi), (s_lo, s_hi) = lim[:2].tolist()  # Python floats: cheaper scalar arithmetic
+    if shoulder is None:
+        gamma = np.empty(N)
+        gamma.fill(0.5 * (s_lo + s_hi))  # np.full's work without its Python overhead
+    else:
+        gamma = shoulder
     if trunk is not None:
         return trunk, gamma
     wrist = targets.position - g.lh * targets.hand
     # np.minimum(np.maximum()) is np.clip, without its overhead on small arrays
-    beta = np.minimum(np.maximum(np.arctan2(wrist[:, 1], wrist[:, 0]), lim[0, 0]), lim[0, 1])
+    beta = np.minimum(np.maximum(np.arctan2(wrist[:, 1], wrist[:, 0]), t_lo), t_hi)
     return beta, gamma
 
 
@@ -533,11 +541,12 @@ def _check_options(
         raise InputError(
             f"unknown branches {branches!r}; valid: best, all", field="branches", value=branches
         )
-    if max_joint_step is not None and not (np.isfinite(max_joint_step) and max_joint_step > 0):
+    # math.isfinite: a Python scalar check (np.isfinite costs ~1 us per call on a float)
+    if max_joint_step is not None and not (math.isfinite(max_joint_step) and max_joint_step > 0):
         raise InputError("max_joint_step must be > 0", field="max_joint_step", value=max_joint_step)
-    if wrist_bend is not None and not (np.isfinite(wrist_bend) and wrist_bend > 0):
+    if wrist_bend is not None and not (math.isfinite(wrist_bend) and wrist_bend > 0):
         raise InputError("wrist_bend must be > 0", field="wrist_bend", value=wrist_bend)
-    if not np.isfinite(preferred_alpha):
+    if not math.isfinite(preferred_alpha):
         raise InputError(
             "preferred_alpha must be finite", field="preferred_alpha", value=preferred_alpha
         )
@@ -713,7 +722,7 @@ def solve_batch(
             b_run, g_run = beta.copy(), gamma.copy()
             b_run[i], g_run[i] = b1, g1
     batch = _ClosedForm(chain, g, targets, b_run, g_run, opts).run()
-    if free and batch.status.any():
+    if free and np.count_nonzero(batch.status):
         batch = _retry_body(
             chain, g, targets, beta, gamma, tr is None, sh is None, opts, batch, moved
         )
@@ -1272,7 +1281,7 @@ class _ClosedForm:
         coef, th6, geo, circ, reach, bflags = ik_kernel.prepare(
             const["geom"], pos, rot, five, hand, beta, gamma, pv[0], pv[1], const["body_limits"]
         )
-        body_bad = bflags.any(axis=1)  # (N, 0) flags without a body: all False
+        body_bad = np.logical_or.reduce(bflags, axis=1)  # (N, 0) flags: all False
         self.obs = []
         kinds, data = const["no_kinds"], const["no_data"]
         if o.obstacles:
@@ -1330,11 +1339,11 @@ class _ClosedForm:
         )
         sol_feas = ArcSet(out["sol_lo"], out["sol_hi"], out["sol_cnt"])
         ucnt = out["ucnt"]
-        umax = int(ucnt.max(initial=1))
+        umax = max(1, int(np.maximum.reduce(ucnt))) if N else 1
         feas = ArcSet(out["ulo"][:, :umax], out["uhi"][:, :umax], ucnt)
         forbidden = (
             _body_arcs(list(zip(const["body_sources"], bflags.T, strict=True)), reach)
-            if body_bad.any()
+            if np.count_nonzero(body_bad)
             else []
         )
         flo, fhi, fcnt = out["flo"], out["fhi"], out["fcnt"]
@@ -1713,9 +1722,9 @@ def _messages(
     """The reason of every target that is not ok ("" for the others)."""
     lo, hi = abs(g.lu - g.lf), g.lu + g.lf
     msg = [""] * status.shape[0]
-    rows = np.flatnonzero(status)
-    if not rows.size:
+    if not np.count_nonzero(status):
         return msg
+    rows = np.flatnonzero(status)
     # Python lists of the rows read: scalar reads of numpy arrays cost more than the strings
     code = status[rows].tolist()
     dist = d[rows].tolist()
