@@ -1151,10 +1151,7 @@ class _ClosedForm:
         self.chain, self.g, self.t, self.o = chain, g, targets, opts
         self.N = len(targets)
         self.beta, self.gamma = beta, gamma
-        lim = chain.limits[g.arm_offset :].copy()
-        if opts.wrist_bend is not None:
-            lim[5] = fold_wrist_bend(lim[5, 0], lim[5, 1], opts.wrist_bend)
-        self.lim = lim
+        self.lim = _arm_limits(chain, g, opts.wrist_bend)
         self.prev = None if opts.seeds is None else opts.seeds[:, g.arm_offset :]
         self.compiled = sector_kernel.HAVE_NUMBA and COMPILED
 
@@ -1334,7 +1331,7 @@ class _ClosedForm:
             obs_data=np.ascontiguousarray(data, dtype=f64),
             radii=const["radii"],
             obs_margin=float(OBSTACLE_MARGIN),
-            pos_tol=position_tolerance(g),
+            pos_tol=const["pos_tol"],
             rot_tol=TOLERANCES["verify_orientation_rad"],
         )
         sol_feas = ArcSet(out["sol_lo"], out["sol_hi"], out["sol_cnt"])
@@ -1346,11 +1343,12 @@ class _ClosedForm:
             if np.count_nonzero(body_bad)
             else []
         )
-        flo, fhi, fcnt = out["flo"], out["fhi"], out["fcnt"]
-        used: list[bool] = fcnt.any(axis=0).tolist()
+        # per source first: one integer index per used source, not three slices
+        flo, fhi, fcnt = (out[k].swapaxes(0, 1) for k in ("flo", "fhi", "fcnt"))
+        used: list[bool] = fcnt.any(axis=1).tolist()
         for s_, key in enumerate(const["joint_sources"]):
             if used[s_]:
-                forbidden.append((key, ArcSet(flo[:, s_], fhi[:, s_], fcnt[:, s_])))
+                forbidden.append((key, ArcSet(flo[s_], fhi[s_], fcnt[s_])))
         self._obstacle_sources(forbidden, reach)
         status = out["status"]
         msg = _messages(g, circ[:, 0], o.alpha, status, out["any_ok"], out["step_any"], forbidden)
@@ -1804,9 +1802,24 @@ def _compiled_constants(chain: Chain, g: ArmGeometry) -> dict[str, Any]:
         "no_seeds": np.zeros((0, chain.dof)),
         "body_sources": _limit_sources(names[:o]),
         "joint_sources": _limit_sources(names[o : o + 7]),
+        "pos_tol": position_tolerance(g),
     }
     chain.memo[key] = const
     return const
+
+
+def _arm_limits(chain: Chain, g: ArmGeometry, wrist_bend: float | None) -> Array:
+    """The arm's joint limits ``(7, 2)`` [rad] with the wrist bend folded in
+    (:func:`fold_wrist_bend`): a new array, from one cached on the chain per bend."""
+    key = f"arm_limits:{wrist_bend!r}"
+    got = chain.memo.get(key)
+    if not isinstance(got, np.ndarray):
+        got = chain.limits[g.arm_offset :].copy()
+        if wrist_bend is not None:
+            got[5] = fold_wrist_bend(got[5, 0], got[5, 1], wrist_bend)
+        if len(chain.memo) < 256:  # requests choose the bend: bound the cache
+            chain.memo[key] = got
+    return got.copy()
 
 
 def _scatter(N: int, parts: list[tuple[NDArray[np.intp], ArcSet]]) -> ArcSet:
