@@ -6,6 +6,7 @@ the whole body through the pydantic models, which give the exact field path of t
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -13,7 +14,7 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, Discriminator, Field, Tag, model_validator
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
 
 from api_schemas.bulk import numeric_array
 from api_schemas.common import (
@@ -94,7 +95,10 @@ Target = Annotated[
 
 
 class IKOptions(WireModel):
-    """Every IK request field but the targets."""
+    """Every IK request field but the targets (frozen: the defaults are one shared instance,
+    :func:`parse_ik_request`)."""
+
+    model_config = ConfigDict(frozen=True)
 
     robot: RobotRef = "mrobot9"
     trunk: PerTarget | None = Field(
@@ -255,8 +259,15 @@ def parse_ik_request(data: Any, *, max_targets: int) -> IKQuery:
     if targets is None or not isinstance(data, dict):
         req = validate_model(IKRequest, data)
         return IKQuery(req, targets_from_models(req.targets))
-    options = validate_model(IKOptions, {k: v for k, v in data.items() if k != "targets"})
+    rest = {k: v for k, v in data.items() if k != "targets"}
+    options = validate_model(IKOptions, rest) if rest else _default_options()
     return IKQuery(options, targets)
+
+
+@functools.cache
+def _default_options() -> IKOptions:
+    """The options of a body with only targets (validated once)."""
+    return validate_model(IKOptions, {})
 
 
 def _targets_bulk(raw: list[Any]) -> Targets | None:

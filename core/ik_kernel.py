@@ -20,6 +20,7 @@ Everything else (option checks, obstacle roots, messages, the body retry) stays 
 from __future__ import annotations
 
 import math
+import operator
 from typing import Any
 
 import numpy as np
@@ -863,7 +864,7 @@ def finish(**kw: Any) -> dict[str, Any]:
     S = 8 if kw["all_branches"] else 1
     R = 13 + kw["obs_roots"].shape[1] * kw["obs_roots"].shape[2] // 2 + 1
     parallel = N >= FINISH_PARALLEL_MIN_ROWS
-    res = run_kernel(_finish_par, _finish_ser, parallel, *(kw[k] for k in FINISH_INPUTS), S, R)
+    res = run_kernel(_finish_par, _finish_ser, parallel, *_finish_args(kw), S, R)
     return dict(zip(FINISH_OUTPUTS, res, strict=True))
 
 
@@ -903,6 +904,8 @@ FINISH_INPUTS = (
     "rot_tol",
 )
 """Names of the inputs of the second pass, in order."""
+
+_finish_args = operator.itemgetter(*FINISH_INPUTS)  # the inputs in order, in one C call
 
 
 def _retry_order_kernel(
