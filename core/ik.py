@@ -1811,12 +1811,13 @@ def _compiled_constants(chain: Chain, g: ArmGeometry) -> dict[str, Any]:
 def _arm_limits(chain: Chain, g: ArmGeometry, wrist_bend: float | None) -> Array:
     """The arm's joint limits ``(7, 2)`` [rad] with the wrist bend folded in
     (:func:`fold_wrist_bend`): a new array, from one cached on the chain per bend."""
-    key = f"arm_limits:{wrist_bend!r}"
+    bend = None if wrist_bend is None else float(wrist_bend)
+    key = f"arm_limits:{bend!r}"  # a float's repr is exact (a 0-d array's is rounded)
     got = chain.memo.get(key)
     if not isinstance(got, np.ndarray):
         got = chain.limits[g.arm_offset :].copy()
-        if wrist_bend is not None:
-            got[5] = fold_wrist_bend(got[5, 0], got[5, 1], wrist_bend)
+        if bend is not None:
+            got[5] = fold_wrist_bend(got[5, 0], got[5, 1], bend)
         if len(chain.memo) < 256:  # requests choose the bend: bound the cache
             chain.memo[key] = got
     return got.copy()

@@ -188,7 +188,7 @@ class Targets:
         q = np.atleast_2d(np.asarray(quat_xyzw, dtype=np.float64))
         if p.shape[1:] != (3,) or q.shape != (p.shape[0], 4):
             raise InputError("position must be (N, 3) and quaternion (N, 4)", field="targets")
-        if p.shape[0] <= FEW_TARGETS:
+        if 0 < p.shape[0] <= FEW_TARGETS:
             few = _few_position_quat(p, q)
             if few is not None:
                 return few

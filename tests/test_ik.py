@@ -475,6 +475,23 @@ def test_few_targets_are_built_with_the_bits_of_the_array_code():
         for n in (1, FEW_TARGETS + 1):
             with pytest.raises(InputError, match=match):
                 Targets.from_position_quat([pos] * n, [quat] * n)
+    empty = Targets.from_position_quat(np.zeros((0, 3)), np.zeros((0, 4)))
+    assert len(empty) == 0 and empty.rotation.shape == (0, 3, 3)
+
+
+def test_cached_wrist_bend_limits_are_those_of_the_bend():
+    """The folded joint limits cached on a chain per wrist bend: bends that differ only
+    past the 8th digit (0-d arrays print rounded) get their own, as on a fresh chain."""
+    from core.ik import _arm_limits
+
+    bends = (np.array(0.4500000001), np.array(0.4500000004), 0.45, None)
+    used = mrobot9()
+    for bend in bends:
+        got = _arm_limits(used, arm_geometry(used), bend)
+        fresh = mrobot9()
+        assert np.array_equal(got, _arm_limits(fresh, arm_geometry(fresh), bend))
+    a, b = (_arm_limits(used, arm_geometry(used), x) for x in bends[:2])
+    assert a[5, 0] != b[5, 0]
 
 
 def test_solve_arm_matches_public_solver():
