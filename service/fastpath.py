@@ -10,7 +10,9 @@ numerical IK, and every request that raises: bad input, unknown robot, over a li
 handed to the application unchanged, with the body replayed, so errors and their format
 come from one place; a small IK request that is valid but too much work for the event
 loop hands its validated plan on too (``request.state.ik_plan``), so the route does not
-decode it again. :class:`service.app.MRobotApp` puts it in front of its own stack.
+decode it again. :class:`service.app.MRobotApp` puts it in front of its own stack, so
+FastAPI's own middlewares (its error handler, and its OpenTelemetry hooks when an SDK is
+configured) do not see the requests answered here.
 """
 
 from __future__ import annotations
