@@ -13,7 +13,7 @@ import numpy as np
 import orjson
 from numpy.typing import NDArray
 
-__all__ = ["numeric_array"]
+__all__ = ["numeric_array", "small_rows_ok"]
 
 _NUMERIC_KINDS = frozenset("iuf")
 
@@ -50,13 +50,17 @@ _SMALL = 16
 """Up to this many rows, :func:`numeric_array` checks them in Python (cheaper than numpy)."""
 
 
-def _small_rows(raw: list[Any], width: int, bound: float) -> NDArray[np.float64] | None:
-    """The same checks as :func:`numeric_array` for a few rows of ``width`` numbers."""
+def small_rows_ok(raw: list[Any], width: int, bound: float) -> bool:
+    """The checks of :func:`numeric_array` for a few rows of ``width`` numbers, in Python."""
     for row in raw:
         if not isinstance(row, list) or len(row) != width:
-            return None
+            return False
         for v in row:
             # bool is an int subclass: JSON true/false are not numbers here
             if type(v) is bool or not isinstance(v, (int, float)) or not -bound <= v <= bound:
-                return None
-    return np.array(raw, dtype=np.float64)
+                return False
+    return True
+
+
+def _small_rows(raw: list[Any], width: int, bound: float) -> NDArray[np.float64] | None:
+    return np.array(raw, dtype=np.float64) if small_rows_ok(raw, width, bound) else None

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
 
-from api_schemas.bulk import numeric_array
+from api_schemas.bulk import numeric_array, small_rows_ok
 from api_schemas.common import (
     MAX_ABS_ANGLE,
     MAX_ABS_LENGTH,
@@ -35,7 +35,7 @@ from api_schemas.robots import RobotRef
 from core.chain import Chain
 from core.errors import ChainError
 from core.ik import STATUS_CODES, IKBatch
-from core.ik_types import FEW_TARGETS, IKResult, Targets
+from core.ik_types import FEW_TARGETS, IKResult, Targets, few_pose_targets
 from core.presets import DEFAULT_WRIST_BEND
 from core.se3 import row_norms
 
@@ -276,10 +276,15 @@ def _targets_bulk(raw: list[Any]) -> Targets | None:
         orientations = [t.get("orientation") for t in raw]
     except (TypeError, KeyError, AttributeError):
         return None
+    poses = all(len(t) == 2 for t in raw) and None not in orientations
+    if poses and len(raw) <= FEW_TARGETS:
+        few = _few_poses(positions, orientations)
+        if few is not None:
+            return few
     p = numeric_array(positions, (3,), MAX_ABS_LENGTH)
     if p is None:
         return None
-    if all(len(t) == 2 for t in raw) and None not in orientations:
+    if poses:
         q = _unit_quaternions(orientations)
         return None if q is None else Targets.from_position_quat(p, q)
     return _mixed_bulk(raw, p, orientations)
@@ -290,18 +295,37 @@ def _unit_quaternions(raw: list[Any]) -> Array | None:
     if q is None:
         return None
     if q.shape[0] <= FEW_TARGETS:  # the same operations in floats (the same bits)
-        rows = []
-        for x, y, z, w in q.tolist():
-            n = math.sqrt(x * x + y * y + z * z + w * w)
-            if not abs(n - 1.0) <= UNIT_TOLERANCE:
-                return None
-            rows.append([x / n, y / n, z / n, w / n])
-        return np.array(rows, dtype=np.float64)
+        rows = _unit_rows(q.tolist())
+        return None if rows is None else np.array(rows, dtype=np.float64)
     norm = row_norms(q)
     if not (np.abs(norm - 1.0) <= UNIT_TOLERANCE).all():
         return None
     unit: Array = q / norm[:, None]
     return unit
+
+
+def _unit_rows(rows: list[list[float]]) -> list[list[float]] | None:
+    """A few quaternions normalised in floats, as :func:`_unit_quaternions` normalises
+    them in arrays (the same bits); ``None`` when a norm is off 1 by more than the
+    tolerance."""
+    out = []
+    for x, y, z, w in rows:
+        n = math.sqrt(x * x + y * y + z * z + w * w)
+        if not abs(n - 1.0) <= UNIT_TOLERANCE:
+            return None
+        out.append([x / n, y / n, z / n, w / n])
+    return out
+
+
+def _few_poses(positions: list[Any], orientations: list[Any]) -> Targets | None:
+    """:func:`_targets_bulk` of a few position-and-orientation targets in Python floats,
+    without arrays until the targets; ``None`` for anything the array path must judge."""
+    if not (small_rows_ok(positions, 3, MAX_ABS_LENGTH) and small_rows_ok(orientations, 4, 2.0)):
+        return None
+    quats = _unit_rows([[float(v) for v in r] for r in orientations])
+    if quats is None:
+        return None
+    return few_pose_targets([[float(v) for v in r] for r in positions], quats)
 
 
 _POSE_KEYS = frozenset({"position", "orientation"})

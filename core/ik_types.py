@@ -18,12 +18,14 @@ from core.errors import InputError
 from core.se3 import matrix_from_quat, matrix_rows, row_norms
 
 __all__ = [
+    "FEW_TARGETS",
     "Branch",
     "IKResult",
     "IKSolution",
     "IKStatus",
     "Sector",
     "Targets",
+    "few_pose_targets",
     "hand_direction",
 ]
 
@@ -189,7 +191,7 @@ class Targets:
         if p.shape[1:] != (3,) or q.shape != (p.shape[0], 4):
             raise InputError("position must be (N, 3) and quaternion (N, 4)", field="targets")
         if 0 < p.shape[0] <= FEW_TARGETS:
-            few = _few_position_quat(p, q)
+            few = few_pose_targets(p.tolist(), q.tolist())
             if few is not None:
                 return few
         _finite(p, "position")
@@ -249,18 +251,18 @@ same operations in the same order as its array code, so the same bits, and cheap
 some twenty numpy calls on tiny arrays."""
 
 
-def _few_position_quat(p: Array, q: Array) -> Targets | None:
-    """:meth:`Targets.from_position_quat` of a few rows in floats; ``None`` where a value is
-    not finite or a quaternion is zero (the array code then raises the error)."""
+def few_pose_targets(P: list[list[float]], Q: list[list[float]]) -> Targets | None:
+    """:meth:`Targets.from_position_quat` of a few rows given as lists of Python floats
+    (positions ``P``, quaternions ``Q``), in floats; ``None`` where a value is not finite
+    or a quaternion is zero (:meth:`Targets.from_position_quat` then raises the error)."""
     isfinite = math.isfinite
     rows = []
-    for x, y, z, w in q.tolist():
+    for x, y, z, w in Q:
         # x*x + y*y + z*z + w*w, left to right: the order of np.add.reduce over 4 values
         n = math.sqrt(x * x + y * y + z * z + w * w)
         if not (isfinite(x) and isfinite(y) and isfinite(z) and isfinite(w)) or n < 1e-9:
             return None
         rows.append(matrix_rows(x / n, y / n, z / n, w / n))
-    P = p.tolist()
     if not all(isfinite(v) for r in P for v in r):
         return None
     R = np.array(rows, dtype=np.float64)

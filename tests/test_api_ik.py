@@ -424,6 +424,39 @@ def test_few_quaternions_are_normalised_with_the_bits_of_the_array_code():
             assert few.tobytes() == many[::k].tobytes()
 
 
+def test_few_pose_targets_are_read_with_the_bits_of_the_array_code():
+    """Up to FEW_TARGETS position-and-orientation targets are read from the JSON lists in
+    floats: the same targets, bit for bit, as the rows of a larger batch, and the same
+    refusals (None: the models then say why)."""
+    from api_schemas.ik import _targets_bulk
+    from core.ik_types import FEW_TARGETS
+
+    rng = np.random.default_rng(9)
+    k = FEW_TARGETS + 1
+    bad_values = (True, None, "1", 1e5, [1.0], 3.0)  # 3.0: a quaternion entry over 2
+    for trial in range(400):
+        n = int(rng.integers(1, FEW_TARGETS + 1))
+        q = rng.normal(size=(n, 4))
+        q *= (1 + rng.uniform(-1.2e-3, 1.2e-3, (n, 1))) / np.linalg.norm(q, axis=1)[:, None]
+        raw = [
+            {"position": rng.uniform(-2, 2, 3).tolist(), "orientation": q[i].tolist()}
+            for i in range(n)
+        ]
+        if trial % 4 == 1:  # integers where JSON has them
+            raw[0]["position"] = [int(v) for v in rng.integers(-3, 3, 3)]
+            raw[0]["orientation"] = [0, 0, 0, 1]
+        if trial % 4 == 2:
+            raw[-1]["orientation" if trial % 8 == 2 else "position"][1] = bad_values[
+                trial // 8 % len(bad_values)
+            ]
+        few, many = _targets_bulk(raw), _targets_bulk([t for t in raw for _ in range(k)])
+        assert (few is None) == (many is None)
+        if few is not None:
+            for name in ("position", "rotation", "five_d", "hand", "hand_roll"):
+                a, b = getattr(few, name), getattr(many, name)[::k]
+                assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), name
+
+
 def test_ik_bad_entry_in_large_batch_has_exact_path(client):
     """In a 3000-target batch, one bad entry is reported at its index and field."""
     t = pose_targets(MROBOT9, reachable_q(n=1))[0]
