@@ -469,13 +469,14 @@ def ik_results(results: Sequence[IKResult]) -> list[dict[str, Any]]:
 
 
 _FEW_ROWS = 4
+_STATUS_TEXT = tuple(s.value for s in STATUS_CODES)
 
 
 def ik_results_batch(batch: IKBatch) -> list[dict[str, Any]]:
     """The same wire results as :func:`ik_results`, built straight from the arrays of a
     closed-form :class:`~core.ik.IKBatch` (no per-solution objects; NaN becomes null)."""
     N = len(batch)
-    status = [STATUS_CODES[s].value for s in batch.status.tolist()]
+    status = [_STATUS_TEXT[s] for s in batch.status.tolist()]
     count = batch.count.tolist()
     joints = batch.joints.tolist()
     alpha = batch.alpha.tolist()
@@ -492,19 +493,24 @@ def ik_results_batch(batch: IKBatch) -> list[dict[str, Any]]:
     forbidden: list[list[dict[str, Any]]] = [[] for _ in range(N)]
     for source, arcs in batch.forbidden:
         counts = arcs.count.tolist()
-        rows = [i for i, c in enumerate(counts) if c]
-        if not rows:
+        if not any(counts):
             continue
+        rows: Sequence[int]
         if N <= _FEW_ROWS:  # a few rows: whole lists cost less than any indexing
+            rows = range(N)
             lo, hi = arcs.lo.tolist(), arcs.hi.tolist()
         else:  # one gather for the rows that have arcs
+            rows = [i for i, c in enumerate(counts) if c]
             lo, hi = [None] * N, [None] * N
             for i, a, b in zip(rows, arcs.lo[rows].tolist(), arcs.hi[rows].tolist(), strict=True):
                 lo[i], hi[i] = a, b
         for i in rows:
-            lo_i, hi_i, out_i = lo[i], hi[i], forbidden[i]
-            for k in range(counts[i]):
-                out_i.append({"source": source, "interval": [lo_i[k], hi_i[k]]})
+            c = counts[i]
+            if c:
+                lo_i, hi_i, out_i = lo[i], hi[i], forbidden[i]
+                for k in range(c):
+                    out_i.append({"source": source, "interval": [lo_i[k], hi_i[k]]})
+    trunk, shoulder = batch.trunk.tolist(), batch.shoulder.tolist()
     out: list[dict[str, Any]] = []
     for i in range(N):
         sols = []
@@ -528,8 +534,8 @@ def ik_results_batch(batch: IKBatch) -> list[dict[str, Any]]:
                 "alpha_feasible": [[f_lo[i][m], f_hi[i][m]] for m in range(f_n[i])],
                 "alpha_forbidden": forbidden[i],
                 "message": batch.message[i],
-                "trunk": batch.trunk[i].item(),
-                "shoulder": batch.shoulder[i].item(),
+                "trunk": trunk[i],
+                "shoulder": shoulder[i],
             }
         )
     return out

@@ -157,13 +157,19 @@ STATUS_CODES = (IKStatus.OK, IKStatus.UNREACHABLE, IKStatus.INFEASIBLE)
 BRANCH_SIGNS = np.array([[b.shoulder, b.elbow, b.wrist] for b in ALL_BRANCHES], dtype=np.int8)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class ArcSet:
     """Batched arcs: ``lo, hi (..., R)`` [rad] padded with NaN past ``count (...)``."""
 
     lo: Array
     hi: Array
     count: NDArray[np.int64]
+
+    def __init__(self, lo: Array, hi: Array, count: NDArray[np.int64]) -> None:
+        # the fields written straight into the instance dict: half the cost of the frozen
+        # dataclass __init__'s object.__setattr__ calls (a request builds a dozen)
+        d = self.__dict__
+        d["lo"], d["hi"], d["count"] = lo, hi, count
 
     def take(self, idx: NDArray[np.intp]) -> ArcSet:
         """Rows ``idx`` (first axis)."""
@@ -1266,7 +1272,10 @@ class _ClosedForm:
         const = _compiled_constants(self.chain, g)
         zeros = np.zeros(N)
         prev = self.prev
-        pv = [zeros if prev is None else np.ascontiguousarray(prev[:, k]) for k in (0, 2, 4)]
+        if prev is None:
+            pv = [zeros, zeros, zeros]
+        else:
+            pv = [np.ascontiguousarray(prev[:, k]) for k in (0, 2, 4)]
         f64 = np.float64
         pos = np.ascontiguousarray(t.position, dtype=f64)
         rot = np.ascontiguousarray(t.rotation, dtype=f64)
