@@ -40,6 +40,7 @@ from core.presets import DEFAULT_WRIST_BEND
 from core.se3 import row_norms
 
 __all__ = [
+    "STATUS_TEXT",
     "Approach",
     "IKCall",
     "IKOptions",
@@ -469,14 +470,15 @@ def ik_results(results: Sequence[IKResult]) -> list[dict[str, Any]]:
 
 
 _FEW_ROWS = 4
-_STATUS_TEXT = tuple(s.value for s in STATUS_CODES)
+STATUS_TEXT = tuple(s.value for s in STATUS_CODES)
+"""The wire text of each status code of :data:`core.ik.STATUS_CODES`, in its order."""
 
 
 def ik_results_batch(batch: IKBatch) -> list[dict[str, Any]]:
     """The same wire results as :func:`ik_results`, built straight from the arrays of a
     closed-form :class:`~core.ik.IKBatch` (no per-solution objects; NaN becomes null)."""
     N = len(batch)
-    status = [_STATUS_TEXT[s] for s in batch.status.tolist()]
+    status = [STATUS_TEXT[s] for s in batch.status.tolist()]
     count = batch.count.tolist()
     joints = batch.joints.tolist()
     alpha = batch.alpha.tolist()

@@ -19,9 +19,9 @@ import numpy as np
 import orjson
 from numpy.typing import NDArray
 
-from api_schemas.ik import ik_results_batch
+from api_schemas.ik import STATUS_TEXT, ik_results_batch
 from core import sector_kernel
-from core.ik import STATUS_CODES, IKBatch
+from core.ik import IKBatch
 
 __all__ = ["COMPILED_MIN_TARGETS", "ik_results_json"]
 
@@ -55,9 +55,8 @@ _numba = sector_kernel.numba
     _CLOSE,
     _BRANCH0,
 ) = range(20)
-_STATUS_TEXT = tuple(s.value for s in STATUS_CODES)
 _LITERALS = (
-    *(b'{"status":"' + s.encode() + b'","solutions":[' for s in _STATUS_TEXT),
+    *(b'{"status":"' + s.encode() + b'","solutions":[' for s in STATUS_TEXT),
     b'{"joints":[',
     b'],"alpha":',
     b',"orientation_error":',
