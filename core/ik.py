@@ -1258,12 +1258,8 @@ class _ClosedForm:
         val = np.stack([self.beta, self.gamma])
         out = ~_inside(val, L[:, 0], L[:, 1], tol)
         low = _lower_side(val, L[:, 0], L[:, 1])
-        for k in range(2):
-            name = self.chain.joint_names[k]
-            body_src += [
-                (f"joint:{name}:lower", out[k] & low[k]),
-                (f"joint:{name}:upper", out[k] & ~low[k]),
-            ]
+        masks = [m for k in range(2) for m in (out[k] & low[k], out[k] & ~low[k])]
+        body_src = list(zip(_limit_sources(self.chain.joint_names[:2]), masks, strict=True))
         return body_src, out[0] | out[1]
 
     def _run_compiled(self) -> IKBatch:
@@ -1688,6 +1684,7 @@ class _ClosedForm:
         reach = self.c.reach
         out = _body_arcs(body_src, reach)
         joint_sets: dict[str, list[tuple[NDArray[np.intp], ArcSet]]] = {}
+        keys = _limit_sources(self.names)  # joint k's lower and upper at 2 k, 2 k + 1
         for b in range(8):
             rows = np.flatnonzero((report == b) & reach)
             if not rows.size:
@@ -1698,15 +1695,13 @@ class _ClosedForm:
                 lo_k, hi_k = self.lim[k]
                 inside = _inside(J[..., k], lo_k, hi_k, tol)
                 low = _lower_side(J[..., k], lo_k, hi_k)
-                for side, m in (("lower", ~inside & low), ("upper", ~inside & ~low)):
+                masks = (~inside & low, ~inside & ~low)
+                for key, m in zip(keys[2 * k : 2 * k + 2], masks, strict=True):
                     if np.any(m):
-                        key = f"joint:{self.names[k]}:{side}"
                         joint_sets.setdefault(key, []).append((rows, ArcSet(*runs(S, W, m))))
-        for k in range(7):
-            for side in ("lower", "upper"):
-                key = f"joint:{self.names[k]}:{side}"
-                if key in joint_sets:
-                    out.append((key, _scatter(N, joint_sets[key])))
+        for key in keys:
+            if key in joint_sets:
+                out.append((key, _scatter(N, joint_sets[key])))
         self._obstacle_sources(out, reach)
         return out
 
