@@ -13,6 +13,10 @@ that is what runs.
 
 from __future__ import annotations
 
+import hashlib
+import math
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -21,9 +25,9 @@ from numpy.typing import NDArray
 
 from api_schemas.ik import STATUS_TEXT, ik_results_batch
 from core import sector_kernel
-from core.ik import IKBatch
+from core.ik import IKBatch, KernelRows
 
-__all__ = ["COMPILED_MIN_TARGETS", "ik_results_json"]
+__all__ = ["COMPILED_MIN_TARGETS", "ROWS_MAX_TARGETS", "ik_results_json"]
 
 COMPILED_MIN_TARGETS = 8
 """Batches of at least this many targets use the compiled writer (smaller ones the dicts,
@@ -259,10 +263,141 @@ def _write_rows(write: bool, start: Any, first: Any, a: Any, out: Any) -> None:
             start[i + 1] = end
 
 
+def _rows_gather(
+    count: Any,
+    joints: Any,
+    alpha: Any,
+    ep: Any,
+    er: Any,
+    slo: Any,
+    shi: Any,
+    scnt: Any,
+    ulo: Any,
+    uhi: Any,
+    ucnt: Any,
+    body_on: Any,
+    flo: Any,
+    fhi: Any,
+    fcnt: Any,
+    trunk: Any,
+    shoulder: Any,
+    branch: Any,
+) -> Any:
+    """The numbers of a :class:`~core.ik.KernelRows` in output order, in one serial call:
+    ``(vals, first, forb_cnt (L, N), branch_id (N, S))``, the sources being the body
+    joints' (the whole circle where ``body_on``) and then the 14 arm joints' limits."""
+    N, S = count.shape[0], joints.shape[1]
+    B, J, R = body_on.shape[1], fcnt.shape[1], flo.shape[2]
+    forb_lo = np.empty((B + J, N, R))
+    forb_hi = np.empty((B + J, N, R))
+    forb_cnt = np.zeros((B + J, N), np.int64)
+    branch_id = np.zeros((N, S), np.int64)
+    for i in range(N):
+        for s in range(B):
+            if body_on[i, s]:
+                forb_cnt[s, i] = 1
+                forb_lo[s, i, 0], forb_hi[s, i, 0] = -math.pi, math.pi
+        for s in range(J):
+            forb_cnt[B + s, i] = fcnt[i, s]
+            for r in range(fcnt[i, s]):
+                forb_lo[B + s, i, r], forb_hi[B + s, i, r] = flo[i, s, r], fhi[i, s, r]
+        for k in range(S):
+            branch_id[i, k] = (
+                4 * (branch[i, k, 0] < 0) + 2 * (branch[i, k, 1] < 0) + (branch[i, k, 2] < 0)
+            )
+    per_row = np.empty(N, np.int64)
+    _gather_count_s(count, joints, scnt, ucnt, forb_cnt, per_row)
+    first = np.zeros(N, np.int64)
+    for i in range(1, N):
+        first[i] = first[i - 1] + per_row[i - 1]
+    vals = np.empty(first[N - 1] + per_row[N - 1] if N else 0)
+    _gather_fill_s(
+        first,
+        count,
+        joints,
+        alpha,
+        ep,
+        er,
+        slo,
+        shi,
+        scnt,
+        ulo,
+        uhi,
+        ucnt,
+        forb_lo,
+        forb_hi,
+        forb_cnt,
+        trunk,
+        shoulder,
+        vals,
+    )
+    return vals, first, forb_cnt, branch_id
+
+
+def _rows_write(
+    first: Any,
+    status: Any,
+    count: Any,
+    n: int,
+    branch_id: Any,
+    scnt: Any,
+    fcnt: Any,
+    forb_cnt: Any,
+    forb_src: Any,
+    msg_id: Any,
+    text: Any,
+    strs: Any,
+    str_off: Any,
+) -> Any:
+    """Both passes of :func:`_write_rows` in one serial call: the ``[...]`` bytes (the
+    arguments those of :func:`ik_results_json`'s ``rows`` tuple, less ``ends``)."""
+    ends = np.empty(text.shape[0], np.int64)  # more than the numbers: one per byte
+    _token_ends(text, ends)
+    a = (
+        status,
+        count,
+        n,
+        branch_id,
+        scnt,
+        fcnt,
+        forb_cnt,
+        forb_src,
+        msg_id,
+        text,
+        ends,
+        strs,
+        str_off,
+    )
+    N = first.shape[0]
+    start = np.zeros(N + 1, np.int64)
+    body = np.empty(0, np.uint8)
+    _write_rows_s(False, start, first, a, body)
+    for i in range(N):
+        start[i + 1] += start[i]
+    body = np.empty(start[N] + 2, np.uint8)
+    body[0], body[-1] = 91, 93  # [ and ]
+    _write_rows_s(True, start[:N] + 1, first, a, body)
+    return body
+
+
+_FINGERPRINT = hashlib.sha256(
+    Path(__file__).read_bytes() + sector_kernel.FINGERPRINT.encode()
+).hexdigest()[:12]
+"""This module's and the core kernels' sources, in the cache name of every function
+compiled here (see :func:`core.sector_kernel.cache_name`): numba keys a cache entry by the
+function's own bytecode, so a change to a function it calls, or the parallel twin of a
+serial function (the same code), would otherwise load stale or parallel machine code."""
+
+
+def _compiler(parallel: bool) -> Callable[[Any], Any]:
+    jit = _numba.njit(cache=True, nogil=True, parallel=parallel)
+    return lambda fn: jit(sector_kernel.cache_name(fn, parallel, _FINGERPRINT))
+
+
 if _numba is not None:
     _prange: Any = _numba.prange
-    _jit = _numba.njit(cache=True, nogil=True)
-    _jit_par = _numba.njit(cache=True, nogil=True, parallel=True)
+    _jit = _compiler(False)
+    _jit_par = _compiler(True)
     _put = _jit(_put)
     _lit = _jit(_lit)
     _nums = _jit(_nums)
@@ -272,6 +407,11 @@ if _numba is not None:
     _gather_count_k = _jit_par(_gather_count)
     _gather_fill_k = _jit_par(_gather_fill)
     _write_rows_k = _jit_par(_write_rows)
+    _gather_count_s = _jit(_gather_count)
+    _gather_fill_s = _jit(_gather_fill)
+    _write_rows_s = _jit(_write_rows)
+    _rows_gather = _jit(_rows_gather)
+    _rows_write = _jit(_rows_write)
 else:  # pragma: no cover - numba is a dependency; the dict path covers its absence
     _prange = range
 
@@ -316,8 +456,107 @@ def _forbidden_arrays(
     return lo, hi, cnt
 
 
-def ik_results_json(batch: IKBatch) -> bytes:
-    """``orjson.dumps(ik_results_batch(batch))``, byte for byte, without the dicts."""
+ROWS_MAX_TARGETS = 256
+"""Kernel rows of up to this many targets (and no obstacle) are written by the serial
+:func:`_rows_json`; larger ones, or with obstacles, become an :class:`IKBatch` first."""
+
+_ROW_TABLES: dict[tuple[str, ...], tuple[list[bytes], NDArray[np.int64]]] = {}
+_OK_TABLES: dict[tuple[str, ...], tuple[NDArray[np.uint8], NDArray[np.int64]]] = {}
+_MAX_TABLES = 64  # inline robots name their own joints: bound the caches
+
+
+def _row_strings(
+    rows: KernelRows,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.uint8], NDArray[np.int64]]:
+    """:func:`_strings` of kernel rows: the source ids (body, then arm joints), each row's
+    message id and the string table (cached per source list when every message is "")."""
+    names = (*rows.body_sources, *rows.joint_sources)
+    got = _ROW_TABLES.get(names)
+    if got is None:
+        pieces = [b'{"source":' + orjson.dumps(n) + b',"interval":[' for n in names]
+        got = (pieces, np.arange(len(names), dtype=np.int64))
+        if len(_ROW_TABLES) < _MAX_TABLES:
+            _ROW_TABLES[names] = got
+    pieces, src = got
+    L, N = len(pieces), len(rows)
+    if not any(rows.message):
+        table = _OK_TABLES.get(names)
+        if table is None:
+            table = _table([*pieces, b'""'])
+            if len(_OK_TABLES) < _MAX_TABLES:
+                _OK_TABLES[names] = table
+        return src, np.full(N, L, np.int64), *table
+    index: dict[str, int] = {}
+    extra: list[bytes] = []
+    ids = np.empty(N, np.int64)
+    for i, m in enumerate(rows.message):
+        k = index.get(m)
+        if k is None:
+            k = index[m] = L + len(extra)
+            extra.append(orjson.dumps(m))
+        ids[i] = k
+    return src, ids, *_table([*pieces, *extra])
+
+
+def _rows_json(rows: KernelRows) -> bytes:
+    """``orjson.dumps(ik_results_batch(rows.batch()))``, byte for byte, in two serial
+    compiled calls (numbers, then bytes) around orjson's formatting of the numbers."""
+    o = rows.out
+    N = len(rows)
+    if N == 0:
+        return b"[]"
+    body_on = rows.body_on
+    if body_on is None:
+        body_on = np.zeros((N, len(rows.body_sources)), np.bool_)
+    f64 = np.float64
+    joints = o["joints"]
+    vals, first, forb_cnt, branch_id = _rows_gather(
+        o["count"],
+        joints,
+        o["alpha"],
+        o["ep"],
+        o["er"],
+        o["sol_lo"],
+        o["sol_hi"],
+        o["sol_cnt"],
+        o["ulo"],
+        o["uhi"],
+        o["ucnt"],
+        np.ascontiguousarray(body_on),
+        o["flo"],
+        o["fhi"],
+        o["fcnt"],
+        np.ascontiguousarray(rows.trunk, f64),
+        np.ascontiguousarray(rows.shoulder, f64),
+        o["branch"],
+    )
+    text = np.frombuffer(orjson.dumps(vals, option=orjson.OPT_SERIALIZE_NUMPY), np.uint8)
+    src, msg, strs, str_off = _row_strings(rows)
+    out = _rows_write(
+        first,
+        o["status"],
+        o["count"],
+        joints.shape[2],
+        branch_id,
+        o["sol_cnt"],
+        o["ucnt"],
+        forb_cnt,
+        src,
+        msg,
+        text,
+        strs,
+        str_off,
+    )
+    return bytes(out)
+
+
+def ik_results_json(batch: IKBatch | KernelRows) -> bytes:
+    """``orjson.dumps(ik_results_batch(batch))``, byte for byte, without the dicts (kernel
+    rows: of their :meth:`~core.ik.KernelRows.batch`)."""
+    if isinstance(batch, KernelRows):
+        if _numba is not None and not batch.obstacle and len(batch) <= ROWS_MAX_TARGETS:
+            return _rows_json(batch)
+        batch = batch.batch()
     N = len(batch)
     if _numba is None or N < COMPILED_MIN_TARGETS:
         return orjson.dumps(ik_results_batch(batch), option=orjson.OPT_SERIALIZE_NUMPY)

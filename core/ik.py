@@ -87,10 +87,12 @@ __all__ = [
     "ArcSet",
     "BranchStep",
     "IKBatch",
+    "KernelRows",
     "body_policy",
     "position_tolerance",
     "solve",
     "solve_batch",
+    "solve_batch_rows",
     "solve_branch",
     "tolerances",
 ]
@@ -283,6 +285,76 @@ class IKBatch:
             return _replace(self, *parts[0], in_place)
         idx = np.concatenate([i for i, _ in parts])
         return _replace(self, idx, _concat([p for _, p in parts]), in_place)
+
+
+@dataclass(frozen=True)
+class KernelRows:
+    """A closed-form batch as the compiled passes leave it (before :class:`IKBatch`).
+
+    Attributes:
+        out: the second pass's outputs by name (:data:`core.ik_kernel.FINISH_OUTPUTS`):
+            ``joints (N, S, n)``, ``alpha, ep, er (N, S)``, ``branch (N, S, 3)``, the
+            solutions' arcs ``sol_lo, sol_hi (N, S, R)`` with ``sol_cnt (N, S)``, their
+            union ``ulo, uhi (N, U)`` with ``ucnt (N,)`` and the joint-limit forbidden arcs
+            ``flo, fhi (N, 14, R)`` with ``fcnt (N, 14)`` (source ``2 k + side`` of arm
+            joint k, as ``joint_sources``), ``status, count (N,)``.
+        message, trunk, shoulder: as in :class:`IKBatch`.
+        body_sources: the body joints' limit sources (none for a 7-DoF arm).
+        joint_sources: the 14 arm-joint limit sources.
+        body_on: ``(N, len(body_sources))`` where a body-joint limit forbids the whole
+            circle, or None where it forbids nothing.
+        obstacle: ``(source, arcs)`` per obstacle, in request order.
+        solver: ``"closed_form"``.
+    """
+
+    out: dict[str, Any]
+    message: list[str]
+    trunk: Array
+    shoulder: Array
+    body_sources: list[str]
+    joint_sources: list[str]
+    body_on: NDArray[np.bool_] | None
+    obstacle: list[tuple[str, ArcSet]]
+    solver: str = "closed_form"
+
+    def __len__(self) -> int:
+        return int(self.out["status"].shape[0])
+
+    def batch(self) -> IKBatch:
+        """The same rows as an :class:`IKBatch` (the sources that forbid nothing left out)."""
+        out = self.out
+        N = len(self)
+        sol_feas = ArcSet(out["sol_lo"], out["sol_hi"], out["sol_cnt"])
+        ucnt = out["ucnt"]
+        umax = max(1, int(np.maximum.reduce(ucnt))) if N else 1
+        feas = ArcSet(out["ulo"][:, :umax], out["uhi"][:, :umax], ucnt)
+        forbidden: list[tuple[str, ArcSet]] = []
+        if self.body_on is not None:
+            for name, m in zip(self.body_sources, self.body_on.T, strict=True):
+                if np.any(m):
+                    forbidden.append((name, _whole_circle(m)))
+        # per source first: one integer index per used source, not three slices
+        flo, fhi, fcnt = (out[k].swapaxes(0, 1) for k in ("flo", "fhi", "fcnt"))
+        used: list[bool] = fcnt.any(axis=1).tolist()
+        for s_, key in enumerate(self.joint_sources):
+            if used[s_]:
+                forbidden.append((key, ArcSet(flo[s_], fhi[s_], fcnt[s_])))
+        forbidden += self.obstacle
+        return IKBatch(
+            out["status"],
+            self.message,
+            self.trunk,
+            self.shoulder,
+            out["joints"],
+            out["alpha"],
+            out["branch"],
+            out["ep"],
+            out["er"],
+            out["count"],
+            sol_feas,
+            feas,
+            forbidden,
+        )
 
 
 def _concat(batches: Sequence[IKBatch]) -> IKBatch:
@@ -674,6 +746,43 @@ def solve_batch(
     Raises:
         InputError: malformed input, or a chain without the closed form.
     """
+    got = solve_batch_rows(
+        chain,
+        targets,
+        trunk=trunk,
+        shoulder=shoulder,
+        alpha=alpha,
+        alpha_policy=alpha_policy,
+        preferred_alpha=preferred_alpha,
+        seed=seed,
+        max_joint_step=max_joint_step,
+        obstacles=obstacles,
+        branches=branches,
+        wrist_bend=wrist_bend,
+        rows=False,
+    )
+    return got.batch() if isinstance(got, KernelRows) else got
+
+
+def solve_batch_rows(
+    chain: Chain,
+    targets: Targets,
+    *,
+    trunk: float | ArrayLike | None = None,
+    shoulder: float | ArrayLike | None = None,
+    alpha: float | ArrayLike | None = None,
+    alpha_policy: AlphaPolicy = "max_margin",
+    preferred_alpha: float = 0.0,
+    seed: ArrayLike | None = None,
+    max_joint_step: float | None = None,
+    obstacles: Sequence[Obstacle] = (),
+    branches: Literal["best", "all"] = "best",
+    wrist_bend: float | None = DEFAULT_WRIST_BEND,
+    rows: bool = True,
+) -> IKBatch | KernelRows:
+    """:func:`solve_batch`, but a batch that the compiled first pass answers whole (no
+    body retry) comes back as its :class:`KernelRows` (with ``rows``), which a writer can
+    read without the :class:`IKBatch` objects; ``.batch()`` gives the same batch."""
     g = arm_geometry(chain)
     if g is None:
         raise InputError(
@@ -727,7 +836,14 @@ def solve_batch(
             moved[i] = found
             b_run, g_run = beta.copy(), gamma.copy()
             b_run[i], g_run[i] = b1, g1
-    batch = _ClosedForm(chain, g, targets, b_run, g_run, opts).run()
+    cf = _ClosedForm(chain, g, targets, b_run, g_run, opts)
+    if rows and cf.kernels:
+        first = cf.kernel_rows()
+        if not (free and np.count_nonzero(first.out["status"])):
+            return first
+        batch = first.batch()
+    else:
+        batch = cf.run()
     if free and np.count_nonzero(batch.status):
         batch = _retry_body(
             chain, g, targets, beta, gamma, tr is None, sh is None, opts, batch, moved
@@ -1160,6 +1276,8 @@ class _ClosedForm:
         self.lim = _arm_limits(chain, g, opts.wrist_bend)
         self.prev = None if opts.seeds is None else opts.seeds[:, g.arm_offset :]
         self.compiled = sector_kernel.HAVE_NUMBA and COMPILED
+        self.kernels = self.compiled and opts.row_obstacles is None
+        """Whether :meth:`run` takes the compiled passes (:meth:`kernel_rows`)."""
 
     @cached_property
     def names(self) -> list[str]:
@@ -1264,6 +1382,10 @@ class _ClosedForm:
 
     def _run_compiled(self) -> IKBatch:
         """:meth:`run` through the compiled passes of :mod:`core.ik_kernel`."""
+        return self.kernel_rows().batch()
+
+    def kernel_rows(self) -> KernelRows:
+        """The compiled passes of :mod:`core.ik_kernel`, their outputs as they come."""
         g, t, N, o = self.g, self.t, self.N, self.o
         const = _compiled_constants(self.chain, g)
         zeros = np.zeros(N)
@@ -1339,38 +1461,29 @@ class _ClosedForm:
             pos_tol=const["pos_tol"],
             rot_tol=TOLERANCES["verify_orientation_rad"],
         )
-        sol_feas = ArcSet(out["sol_lo"], out["sol_hi"], out["sol_cnt"])
-        ucnt = out["ucnt"]
-        umax = max(1, int(np.maximum.reduce(ucnt))) if N else 1
-        feas = ArcSet(out["ulo"][:, :umax], out["uhi"][:, :umax], ucnt)
-        forbidden = (
-            _body_arcs(list(zip(const["body_sources"], bflags.T, strict=True)), reach)
-            if np.count_nonzero(body_bad)
+        body_on = bflags & reach[:, None] if np.count_nonzero(body_bad) else None
+        obstacle = (
+            [(f"obstacle:{ob.id}", arcs) for ob, arcs in self._obstacle_arcs(reach)]
+            if o.obstacles
             else []
         )
-        # per source first: one integer index per used source, not three slices
-        flo, fhi, fcnt = (out[k].swapaxes(0, 1) for k in ("flo", "fhi", "fcnt"))
-        used: list[bool] = fcnt.any(axis=1).tolist()
-        for s_, key in enumerate(const["joint_sources"]):
-            if used[s_]:
-                forbidden.append((key, ArcSet(flo[s_], fhi[s_], fcnt[s_])))
-        self._obstacle_sources(forbidden, reach)
         status = out["status"]
-        msg = _messages(g, circ[:, 0], o.alpha, status, out["any_ok"], out["step_any"], forbidden)
-        return IKBatch(
-            status,
+        msg = [""] * N
+        body_src = const["body_sources"]
+        if np.count_nonzero(status):
+            used = [] if body_on is None else list(zip(body_src, body_on.T, strict=True))
+            used += zip(const["joint_sources"], out["fcnt"].T, strict=True)
+            used += [(src, arcs.count) for src, arcs in obstacle]
+            msg = _messages(g, circ[:, 0], o.alpha, status, out["any_ok"], out["step_any"], used)
+        return KernelRows(
+            out,
             msg,
             self.beta if g.body else np.full(N, np.nan),
             self.gamma if g.body else np.full(N, np.nan),
-            out["joints"],
-            out["alpha"],
-            out["branch"],
-            out["ep"],
-            out["er"],
-            out["count"],
-            sol_feas,
-            feas,
-            forbidden,
+            body_src,
+            const["joint_sources"],
+            body_on,
+            obstacle,
         )
 
     def branch_arcs(
@@ -1408,7 +1521,7 @@ class _ClosedForm:
 
     def run(self) -> IKBatch:
         """All branches, the policy, the solutions and their explanations."""
-        if self.compiled and self.o.row_obstacles is None:
+        if self.kernels:
             return self._run_compiled()
         self.prepare()
         g, t, N, o = self.g, self.t, self.N, self.o
@@ -1510,7 +1623,8 @@ class _ClosedForm:
         forbidden = self._forbidden(report, parts, body_src)
         status = np.where(~reach, 1, np.where(count > 0, 0, 2)).astype(np.int8)
         step_any = np.asarray(step_fail.any(axis=1), dtype=bool)
-        msg = _messages(g, c.d, o.alpha, status, any_ok, step_any, forbidden)
+        counts = [(src, arcs.count) for src, arcs in forbidden]
+        msg = _messages(g, c.d, o.alpha, status, any_ok, step_any, counts)
         trunk = self.beta if g.body else np.full(N, np.nan)
         shoulder = self.gamma if g.body else np.full(N, np.nan)
         return IKBatch(
@@ -1706,10 +1820,16 @@ class _ClosedForm:
         return out
 
     def _obstacle_sources(self, out: list[tuple[str, ArcSet]], reach: NDArray[np.bool_]) -> None:
+        out.extend((f"obstacle:{ob.id}", arcs) for ob, arcs in self._obstacle_arcs(reach))
+
+    def _obstacle_arcs(self, reach: NDArray[np.bool_]) -> list[tuple[Obstacle, ArcSet]]:
+        """The arcs that each obstacle forbids, in request order."""
+        out = []
         for ob, (roots, blocked) in zip(self.o.obstacles, self.obs, strict=True):
             S, W, M = partition(roots)
             m = _obstacle_blocked(roots, blocked, M) & (W > 0) & reach[:, None]
-            out.append((f"obstacle:{ob.id}", ArcSet(*runs(S, W, m))))
+            out.append((ob, ArcSet(*runs(S, W, m))))
+        return out
 
 
 def _messages(
@@ -1719,9 +1839,10 @@ def _messages(
     status: NDArray[np.int8],
     any_ok: NDArray[np.bool_],
     step_fail: NDArray[np.bool_],
-    forbidden: list[tuple[str, ArcSet]],
+    forbidden: Sequence[tuple[str, NDArray[Any]]],
 ) -> list[str]:
-    """The reason of every target that is not ok ("" for the others)."""
+    """The reason of every target that is not ok ("" for the others); ``forbidden`` holds
+    each source's arc count (or flag) per target."""
     lo, hi = abs(g.lu - g.lf), g.lu + g.lf
     msg = [""] * status.shape[0]
     if not np.count_nonzero(status):
@@ -1732,7 +1853,7 @@ def _messages(
     dist = d[rows].tolist()
     ok_any = any_ok[rows].tolist()
     step = step_fail[rows].tolist()
-    used = [(src, (a.count[rows] > 0).tolist()) for src, a in forbidden]
+    used = [(src, (c[rows] > 0).tolist()) for src, c in forbidden]
     for j, i in enumerate(rows.tolist()):
         di = dist[j]
         if code[j] == 1:

@@ -41,8 +41,10 @@ HAVE_NUMBA = numba is not None
 _F = TypeVar("_F", bound=Callable[..., Any])
 
 __all__ = [
+    "FINGERPRINT",
     "HAVE_NUMBA",
     "PARALLEL_LOCK",
+    "cache_name",
     "obstacle_roots",
     "obstacle_roots_per_row",
     "run_kernel",
@@ -89,9 +91,9 @@ FINGERPRINT = _fingerprint()
 :func:`cache_name`)."""
 
 
-def cache_name(fn: _F, parallel: bool) -> _F:
-    """A copy of ``fn`` (same code) whose qualified name carries :data:`FINGERPRINT` and
-    the compile mode, for numba's disk cache.
+def cache_name(fn: _F, parallel: bool, fingerprint: str = FINGERPRINT) -> _F:
+    """A copy of ``fn`` (same code) whose qualified name carries ``fingerprint`` (by
+    default :data:`FINGERPRINT`) and the compile mode, for numba's disk cache.
 
     numba files a compiled function under its qualified name and first line and keys the
     entries by signature and bytecode only: it neither sees a change in another module
@@ -101,7 +103,7 @@ def cache_name(fn: _F, parallel: bool) -> _F:
     and the mode in the name, any change to the kernel sources, and each mode, gets its own
     cache files.
     """
-    suffix = f"_{'par' if parallel else 'ser'}_{FINGERPRINT}"
+    suffix = f"_{'par' if parallel else 'ser'}_{fingerprint}"
     copy = types.FunctionType(
         fn.__code__, fn.__globals__, fn.__name__ + suffix, fn.__defaults__, fn.__closure__
     )

@@ -145,7 +145,7 @@ def run_ik(plan: IKPlan) -> dict[str, Any]:
     call = plan.call
     wire: orjson.Fragment | list[dict[str, Any]]
     if plan.closed_form:
-        batch = core_ik.solve_batch(call.chain, call.targets, **call.kwargs)
+        batch = core_ik.solve_batch_rows(call.chain, call.targets, **call.kwargs)
         wire = orjson.Fragment(ik_results_json(batch))
         solver = batch.solver
     else:

@@ -7,12 +7,12 @@ import orjson
 import pytest
 
 from api_schemas.ik import ik_results, ik_results_batch
-from api_schemas.ik_json import COMPILED_MIN_TARGETS, ik_results_json
+from api_schemas.ik_json import COMPILED_MIN_TARGETS, ROWS_MAX_TARGETS, ik_results_json
 from core.fk import fk, link_frames
-from core.ik import solve_batch
+from core.ik import KernelRows, solve_batch, solve_batch_rows
 from core.ik_types import Targets
 from core.obstacles import Sphere
-from core.presets import mrobot9
+from core.presets import mrobot9, preset
 
 
 def test_batch_wire_equals_object_wire():
@@ -75,3 +75,103 @@ def test_compiled_json_equals_orjson_of_the_dicts(n):
 def test_compiled_json_of_an_empty_batch():
     b = solve_batch(mrobot9(), Targets.from_poses(np.zeros((0, 4, 4))))
     assert ik_results_json(b) == b"[]"
+
+
+def _batches_equal(a, b):
+    """Two IKBatch objects hold the same values (NaN equal to NaN) and sources."""
+    for name in (
+        "status",
+        "trunk",
+        "shoulder",
+        "joints",
+        "alpha",
+        "branch",
+        "position_error",
+        "orientation_error",
+        "count",
+    ):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert a.message == b.message
+    for x, y in ((a.solution_feasible, b.solution_feasible), (a.feasible, b.feasible)):
+        for f in ("lo", "hi", "count"):
+            np.testing.assert_array_equal(getattr(x, f), getattr(y, f))
+    assert [s for s, _ in a.forbidden] == [s for s, _ in b.forbidden]
+    for (_, x), (_, y) in zip(a.forbidden, b.forbidden, strict=True):
+        for f in ("lo", "hi", "count"):
+            np.testing.assert_array_equal(getattr(x, f), getattr(y, f))
+
+
+@pytest.mark.parametrize("robot", ["mrobot9", "mrobot7", "justin9"])
+@pytest.mark.parametrize("n", [1, 5, ROWS_MAX_TARGETS + 1])
+def test_kernel_rows_write_what_their_batch_writes(robot, n):
+    """solve_batch_rows answers a batch that needs no body retry with its kernel rows
+    (whose .batch() is then solve_batch's batch: no retried row is left out), and the
+    serial writer of kernel rows writes orjson.dumps(ik_results_batch(batch)) byte for
+    byte: every status with its message,
+    body joints out of their range (the whole circle forbidden), 5-D targets, one and
+    all branches, fixed and preferred alpha, seeds with max_joint_step, and an obstacle
+    (which takes the batch path)."""
+    chain = preset(robot)
+    rng = np.random.default_rng(n)
+    q, six, five = _mixed_targets(chain, rng, n)
+    body = {"trunk": q[:, 0], "shoulder": q[:, 1]} if chain.dof == 9 else {}
+    # a trunk angle just past its range where the pose is just inside: in reach, the
+    # trunk's limit forbids the circle
+    hi = chain.limits[0, 1]
+    near = np.arange(n) % 3 == 0
+    q_near = np.where(near[:, None], np.concatenate([[hi - 0.02], q[0, 1:]]), q)
+    near_six = Targets.from_poses(fk(chain, q_near))
+    odd = {"trunk": np.where(near, hi + 0.03, q[:, 0])} if chain.dof == 9 else {}
+    F = link_frames(chain, q[:1])
+    ball = Sphere(F[0, 4, :3, 3], 0.05, "ball")
+    cases = [
+        (six, {}),
+        (six, {**body, "branches": "all"}),
+        (near_six, {**body, **odd, "alpha": 0.4}),
+        (near_six, {**body, **odd, "branches": "all"}),
+        (five, {**body, "alpha_policy": "preferred", "preferred_alpha": -2.0}),
+        (five, {**body, "branches": "all", "wrist_bend": 0.3}),
+        (six, {**body, "seed": q + 0.05, "max_joint_step": 0.02, "alpha_policy": "nearest"}),
+        (six, {**body, "obstacles": [Sphere(F[0, 5, :3, 3], 0.08, 'el"bow'), ball]}),
+    ]
+    seen, rows_seen = set(), 0
+    for targets, kw in cases:
+        got = solve_batch_rows(chain, targets, **kw)
+        want = solve_batch(chain, targets, **kw)
+        seen.update(want.status.tolist())
+        slow = orjson.dumps(ik_results_batch(want), option=orjson.OPT_SERIALIZE_NUMPY)
+        assert ik_results_json(got) == slow
+        if isinstance(got, KernelRows):
+            rows_seen += 1
+            assert got.solver == want.solver
+            _batches_equal(got.batch(), want)
+    assert rows_seen >= 5  # every case with fixed body angles (or none) gives kernel rows
+    if chain.dof == 9:
+        sources = {s for s, _ in solve_batch(chain, near_six, **{**body, **odd}).forbidden}
+        assert "joint:trunk:upper" in sources
+    if n > 100:
+        assert seen == {0, 1, 2}
+
+
+def test_compiled_writers_have_cache_names_of_their_own():
+    """The serial and parallel twins of one writer function get their own cache files,
+    named after this module's sources (numba's cache keys an entry by the function's own
+    bytecode: the serial twin could load the parallel machine code, which crashed)."""
+    import hashlib
+    from pathlib import Path
+
+    from api_schemas import ik_json
+    from core import sector_kernel
+
+    digest = hashlib.sha256(
+        Path(ik_json.__file__).read_bytes() + sector_kernel.FINGERPRINT.encode()
+    ).hexdigest()[:12]
+    pairs = [
+        (ik_json._gather_count_s, ik_json._gather_count_k),
+        (ik_json._gather_fill_s, ik_json._gather_fill_k),
+        (ik_json._write_rows_s, ik_json._write_rows_k),
+    ]
+    for ser, par in pairs:
+        assert ser.py_func.__qualname__.endswith("_ser_" + digest)
+        assert par.py_func.__qualname__.endswith("_par_" + digest)
+    assert ik_json._row.py_func.__qualname__.endswith("_ser_" + digest)
