@@ -1395,30 +1395,6 @@ class _ClosedForm:
         else:
             pv = [np.ascontiguousarray(prev[:, k]) for k in (0, 2, 4)]
         f64 = np.float64
-        pos = np.ascontiguousarray(t.position, dtype=f64)
-        rot = np.ascontiguousarray(t.rotation, dtype=f64)
-        hand = np.ascontiguousarray(t.hand, dtype=f64)
-        five = np.ascontiguousarray(t.five_d, dtype=np.bool_)
-        roll = np.ascontiguousarray(t.hand_roll, dtype=f64)
-        beta = np.ascontiguousarray(self.beta, dtype=f64)
-        gamma = np.ascontiguousarray(self.gamma, dtype=f64)
-        coef, th6, geo, circ, reach, bflags = ik_kernel.prepare(
-            const["geom"], pos, rot, five, hand, beta, gamma, pv[0], pv[1], const["body_limits"]
-        )
-        body_bad = np.logical_or.reduce(bflags, axis=1)  # (N, 0) flags: all False
-        self.obs = []
-        kinds, data = const["no_kinds"], const["no_data"]
-        if o.obstacles:
-            self.obs = sector_kernel.obstacle_roots(
-                o.obstacles,
-                geo,
-                reach,
-                const["radii_t"],
-                OBSTACLE_MARGIN,
-                tol=TOLERANCES["obstacle_boundary_rad"],
-            )
-            kinds, data = sector_kernel.pack_obstacles(o.obstacles)
-        roots, start = sector_kernel._pack_obstacles(self.obs, N)
         target = self._target_alpha()
         if o.alpha is not None:
             mode = ik_kernel.MODE_FIXED
@@ -1426,41 +1402,76 @@ class _ClosedForm:
             mode = ik_kernel.MODE_TARGET
         else:
             mode = ik_kernel.MODE_MARGIN
-        out = ik_kernel.finish(
-            geom=const["geom"],
-            body=g.body,
-            coef=coef,
-            th6=th6,
-            geo=geo,
-            circ=circ,
-            reach=reach,
-            body_bad=body_bad,
-            lim=np.ascontiguousarray(self.lim),
-            chain_lim=const["chain_lim"],
-            pos=pos,
-            rot=rot,
-            five=five,
-            hand=hand,
-            roll=roll,
-            beta=beta,
-            gamma=gamma,
-            prev3=pv[0],
-            prev7=pv[2],
-            mode=mode,
-            ta=zeros if target is None else np.ascontiguousarray(target, dtype=f64),
-            inset=TOLERANCES["alpha_inset_rad"],
-            seeds=const["no_seeds"] if o.seeds is None else np.ascontiguousarray(o.seeds, f64),
-            max_step=np.inf if o.max_step is None else float(o.max_step),
-            all_branches=o.branches == "all",
-            obs_roots=roots,
-            obs_start=start,
-            obs_kind=np.ascontiguousarray(kinds, dtype=np.int64),
-            obs_data=np.ascontiguousarray(data, dtype=f64),
-            radii=const["radii"],
-            obs_margin=float(OBSTACLE_MARGIN),
-            pos_tol=const["pos_tol"],
-            rot_tol=TOLERANCES["verify_orientation_rad"],
-        )
+        kw = {
+            "geom": const["geom"],
+            "body": g.body,
+            "lim": np.ascontiguousarray(self.lim),
+            "chain_lim": const["chain_lim"],
+            "pos": np.ascontiguousarray(t.position, dtype=f64),
+            "rot": np.ascontiguousarray(t.rotation, dtype=f64),
+            "five": np.ascontiguousarray(t.five_d, dtype=np.bool_),
+            "hand": np.ascontiguousarray(t.hand, dtype=f64),
+            "roll": np.ascontiguousarray(t.hand_roll, dtype=f64),
+            "beta": np.ascontiguousarray(self.beta, dtype=f64),
+            "gamma": np.ascontiguousarray(self.gamma, dtype=f64),
+            "prev3": pv[0],
+            "prev5": pv[1],
+            "prev7": pv[2],
+            "mode": mode,
+            "ta": zeros if target is None else np.ascontiguousarray(target, dtype=f64),
+            "inset": TOLERANCES["alpha_inset_rad"],
+            "seeds": const["no_seeds"] if o.seeds is None else np.ascontiguousarray(o.seeds, f64),
+            "max_step": np.inf if o.max_step is None else float(o.max_step),
+            "all_branches": o.branches == "all",
+            "body_limits": const["body_limits"],
+            "radii": const["radii"],
+            "pos_tol": const["pos_tol"],
+            "rot_tol": TOLERANCES["verify_orientation_rad"],
+        }
+        self.obs = []
+        if not o.obstacles and N < ik_kernel.FINISH_PARALLEL_MIN_ROWS:
+            out, circ, reach, bflags = ik_kernel.solve_serial(**kw)
+            body_bad = np.logical_or.reduce(bflags, axis=1)
+        else:
+            coef, th6, geo, circ, reach, bflags = ik_kernel.prepare(
+                kw["geom"],
+                kw["pos"],
+                kw["rot"],
+                kw["five"],
+                kw["hand"],
+                kw["beta"],
+                kw["gamma"],
+                kw["prev3"],
+                kw["prev5"],
+                kw["body_limits"],
+            )
+            body_bad = np.logical_or.reduce(bflags, axis=1)  # (N, 0) flags: all False
+            kinds, data = const["no_kinds"], const["no_data"]
+            if o.obstacles:
+                self.obs = sector_kernel.obstacle_roots(
+                    o.obstacles,
+                    geo,
+                    reach,
+                    const["radii_t"],
+                    OBSTACLE_MARGIN,
+                    tol=TOLERANCES["obstacle_boundary_rad"],
+                )
+                kinds, data = sector_kernel.pack_obstacles(o.obstacles)
+            roots, start = sector_kernel._pack_obstacles(self.obs, N)
+            out = ik_kernel.finish(
+                coef=coef,
+                th6=th6,
+                geo=geo,
+                circ=circ,
+                reach=reach,
+                body_bad=body_bad,
+                obs_roots=roots,
+                obs_start=start,
+                obs_kind=np.ascontiguousarray(kinds, dtype=np.int64),
+                obs_data=np.ascontiguousarray(data, dtype=f64),
+                obs_margin=float(OBSTACLE_MARGIN),
+                **kw,
+            )
         body_on = bflags & reach[:, None] if np.count_nonzero(body_bad) else None
         obstacle = (
             [(f"obstacle:{ob.id}", arcs) for ob, arcs in self._obstacle_arcs(reach)]

@@ -856,13 +856,19 @@ def prepare(
     return coef, th6, geo, circ, reach, bflags
 
 
+def arc_room(obs_roots: Array) -> int:
+    """Room for one branch's arcs in one row: 13 from the joint limits, half the obstacle
+    roots ``obs_roots (N, n_obs, width)`` and one spare."""
+    return 13 + obs_roots.shape[1] * obs_roots.shape[2] // 2 + 1
+
+
 def finish(**kw: Any) -> dict[str, Any]:
     """Second pass; keyword arguments as :func:`_finish_kernel`'s inputs (names of the
-    module's inputs, see :meth:`core.ik._ClosedForm._run_compiled`). Returns the outputs by
-    name (:data:`FINISH_OUTPUTS`)."""
+    module's inputs, see :meth:`core.ik._ClosedForm.kernel_rows`; others are ignored).
+    Returns the outputs by name (:data:`FINISH_OUTPUTS`)."""
     N = kw["coef"].shape[0]
     S = 8 if kw["all_branches"] else 1
-    R = 13 + kw["obs_roots"].shape[1] * kw["obs_roots"].shape[2] // 2 + 1
+    R = arc_room(kw["obs_roots"])
     parallel = N >= FINISH_PARALLEL_MIN_ROWS
     res = run_kernel(_finish_par, _finish_ser, parallel, *_finish_args(kw), S, R)
     return dict(zip(FINISH_OUTPUTS, res, strict=True))
@@ -906,6 +912,105 @@ FINISH_INPUTS = (
 """Names of the inputs of the second pass, in order."""
 
 _finish_args = operator.itemgetter(*FINISH_INPUTS)  # the inputs in order, in one C call
+
+
+SOLVE_INPUTS = (
+    "geom",
+    "pos",
+    "rot",
+    "five",
+    "hand",
+    "beta",
+    "gamma",
+    "prev3",
+    "prev5",
+    "body_limits",
+    "body",
+    "lim",
+    "chain_lim",
+    "roll",
+    "prev7",
+    "mode",
+    "ta",
+    "inset",
+    "seeds",
+    "max_step",
+    "all_branches",
+    "radii",
+    "pos_tol",
+    "rot_tol",
+)
+"""Names of the inputs of :func:`solve_serial` (no obstacle), in order."""
+
+
+@_njit()
+def _solve_kernel(
+    geom: Any,
+    pos: Any,
+    rot: Any,
+    five: Any,
+    hand: Any,
+    beta: Any,
+    gamma: Any,
+    prev3: Any,
+    prev5: Any,
+    body_limits: Any,
+    body: bool,
+    lim: Any,
+    chain_lim: Any,
+    roll: Any,
+    prev7: Any,
+    mode: int,
+    ta: Any,
+    inset: float,
+    seeds: Any,
+    max_step: float,
+    all_branches: bool,
+    radii: Any,
+    pos_tol: float,
+    rot_tol: float,
+    S: int,
+    R: int,
+) -> Any:
+    """Both passes over rows without obstacles in one serial call: the second pass's
+    outputs, then ``circ``, ``reach`` and the body-limit flags of the first."""
+    N = pos.shape[0]
+    coef = np.empty((N, 2, 6, 3, 3))
+    th6 = np.empty((N, 2))
+    geo = np.empty((N, 26))
+    circ = np.empty((N, 2))
+    reach = np.empty(N, np.bool_)
+    bflags = np.zeros((N, 2 * body_limits.shape[0]), np.bool_)
+    _prepare_ser(
+        geom, pos, rot, five, hand, beta, gamma, prev3, prev5, coef, th6, geo, circ, reach,
+        body_limits, bflags,
+    )  # fmt: skip
+    body_bad = np.zeros(N, np.bool_)
+    for i in range(N):
+        for k in range(bflags.shape[1]):
+            body_bad[i] = body_bad[i] or bflags[i, k]
+    out = _finish_ser(
+        geom, body, coef, th6, geo, circ, reach, body_bad, lim, chain_lim, pos, rot, five,
+        hand, roll, beta, gamma, prev3, prev7, mode, ta, inset, seeds, max_step,
+        all_branches, np.empty((N, 0, 1)), np.empty((N, 0), np.bool_),
+        np.empty(0, np.int64), np.empty((0, 17)), radii, 0.0, pos_tol, rot_tol, S, R,
+    )  # fmt: skip
+    return out, circ, reach, bflags
+
+
+def solve_serial(**kw: Any) -> tuple[dict[str, Any], Array, NDArray[np.bool_], NDArray[np.bool_]]:
+    """Both passes in one serial call, for a batch without obstacles: keyword arguments
+    :data:`SOLVE_INPUTS` (those of :func:`prepare` and :func:`finish`). Returns the
+    second pass's outputs by name (:data:`FINISH_OUTPUTS`), ``circ``, ``reach`` and the
+    body-limit flags (as :func:`prepare` gives them)."""
+    S = 8 if kw["all_branches"] else 1
+    R = arc_room(np.empty((0, 0, 1)))
+    kernel: Any = _solve_kernel  # numba's dispatcher: the arguments are checked there
+    out, circ, reach, bflags = kernel(*_solve_args(kw), S, R)
+    return dict(zip(FINISH_OUTPUTS, out, strict=True)), circ, reach, bflags
+
+
+_solve_args = operator.itemgetter(*SOLVE_INPUTS)
 
 
 def _retry_order_kernel(
