@@ -23,7 +23,9 @@ import numpy as np
 import orjson
 from numpy.typing import NDArray
 
+from api_schemas import ik as ik_schemas
 from api_schemas.ik import STATUS_TEXT, ik_results_batch
+from core import ik as core_ik
 from core import sector_kernel
 from core.ik import IKBatch, KernelRows
 
@@ -380,13 +382,17 @@ def _rows_write(
     return body
 
 
+_SOURCES = (Path(__file__), Path(ik_schemas.__file__), Path(core_ik.__file__))
+"""This module and those of the status texts frozen into ``_LIT`` (``STATUS_TEXT`` of
+``core.ik.STATUS_CODES``)."""
 _FINGERPRINT = hashlib.sha256(
-    Path(__file__).read_bytes() + sector_kernel.FINGERPRINT.encode()
+    b"".join(p.read_bytes() for p in _SOURCES) + sector_kernel.FINGERPRINT.encode()
 ).hexdigest()[:12]
-"""This module's and the core kernels' sources, in the cache name of every function
+""":data:`_SOURCES` and the core kernels' sources, in the cache name of every function
 compiled here (see :func:`core.sector_kernel.cache_name`): numba keys a cache entry by the
-function's own bytecode, so a change to a function it calls, or the parallel twin of a
-serial function (the same code), would otherwise load stale or parallel machine code."""
+function's own bytecode, so a change to a function it calls or to a constant it reads,
+or the parallel twin of a serial function (the same code), would otherwise load stale
+or parallel machine code."""
 
 
 def _compiler(parallel: bool) -> Callable[[Any], Any]:

@@ -291,6 +291,10 @@ class IKBatch:
 class KernelRows:
     """A closed-form batch as the compiled passes leave it (before :class:`IKBatch`).
 
+    Made by :func:`solve_batch_rows`; the compiled writer of ``api_schemas.ik_json``
+    trusts its invariants (counts within the arrays' widths), so build none by hand.
+    :meth:`batch` gives views of ``out``: copy before changing one in place.
+
     Attributes:
         out: the second pass's outputs by name (:data:`core.ik_kernel.FINISH_OUTPUTS`):
             ``joints (N, S, n)``, ``alpha, ep, er (N, S)``, ``branch (N, S, 3)``, the

@@ -26,6 +26,7 @@ from service.openapi import install_openapi
 from service.readiness import default_checks, queue_reachable
 from service.routers import fk, health, ik, jobs, reports, robots, trajectories, viewer
 from service.settings import Settings
+from service.warmup import start_warmup
 
 __all__ = ["MRobotApp", "create_app", "embedded_consumer"]
 
@@ -99,6 +100,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     for name in catalog.names:
         catalog.content_hash(catalog.get(name))
     freeze_startup_heap()
+    start_warmup(catalog)
     if settings.embedded_worker:
         start_embedded_worker(app, settings)
     try:

@@ -14,12 +14,21 @@ with warnings.catch_warnings():
     from fastapi.testclient import TestClient
 
 from service.app import create_app
+from service.catalog import RobotCatalog
 from service.settings import Settings
+from service.warmup import warm_kernels
 from tests.api_helpers import ClientFactory
 
 
+@pytest.fixture(scope="session")
+def kernels_ready() -> None:
+    """The kernels compiled before the first app starts (:mod:`service.warmup`), so that
+    the fast path answers the small requests of every API test from the start."""
+    warm_kernels(RobotCatalog())
+
+
 @pytest.fixture
-def make_client(tmp_path: Path) -> Iterator[ClientFactory]:
+def make_client(tmp_path: Path, kernels_ready: None) -> Iterator[ClientFactory]:
     """A factory of TestClients over apps with settings overrides (data dir under tmp_path)."""
     clients: list[TestClient] = []
 

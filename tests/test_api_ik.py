@@ -619,3 +619,49 @@ def test_any_unknown_robot_name_is_404_listing_the_presets(client):
         r = client.post("/v1/ik", json={"targets": [_POSE], "robot": name})
         assert r.status_code == 404, r.text
         assert r.json()["available"] == ["justin9", "mrobot7", "mrobot9"]
+
+
+def test_small_requests_go_to_the_routes_until_the_kernels_are_ready(client, monkeypatch):
+    """While the kernels compile (service.warmup), the fast path computes nothing on the
+    event loop: small IK and FK requests are answered by the routes, with the same bytes."""
+    import service.fastpath
+    from service.warmup import KERNELS_READY
+
+    body = {"targets": [_POSE]}
+    fk_body = {"joints": [[0.1] * 9]}
+    ready = (
+        client.post("/v1/ik", json=body).content,
+        client.post("/v1/fk", json=fk_body).content,
+    )
+    answered = []
+    answer = service.fastpath._answer
+
+    def counted(*args, **kwargs):
+        answered.append(1)
+        return answer(*args, **kwargs)
+
+    monkeypatch.setattr(service.fastpath, "_answer", counted)
+    assert client.post("/v1/ik", json=body).content == ready[0]
+    assert answered == [1]  # ready: the fast path answers
+    KERNELS_READY.clear()
+    try:
+        warming = (
+            client.post("/v1/ik", json=body).content,
+            client.post("/v1/fk", json=fk_body).content,
+        )
+    finally:
+        KERNELS_READY.set()
+    assert answered == [1]
+    assert warming == ready
+
+
+def test_warm_up_runs_every_request_without_error(monkeypatch):
+    """warm_kernels' requests are valid (an error would be logged and leave kernels cold)."""
+    import service.warmup
+    from service.catalog import RobotCatalog
+
+    errors = []
+    monkeypatch.setattr(service.warmup.log, "exception", lambda *a, **k: errors.append(a))
+    service.warmup.warm_kernels(RobotCatalog())
+    assert errors == []
+    assert service.warmup.KERNELS_READY.is_set()

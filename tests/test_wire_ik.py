@@ -155,16 +155,20 @@ def test_kernel_rows_write_what_their_batch_writes(robot, n):
 
 def test_compiled_writers_have_cache_names_of_their_own():
     """The serial and parallel twins of one writer function get their own cache files,
-    named after this module's sources (numba's cache keys an entry by the function's own
-    bytecode: the serial twin could load the parallel machine code, which crashed)."""
+    named after the writer's sources and those of the status texts it freezes (numba's
+    cache keys an entry by the function's own bytecode: the serial twin could load the
+    parallel machine code, which crashed)."""
     import hashlib
     from pathlib import Path
 
+    import api_schemas.ik
+    import core.ik
     from api_schemas import ik_json
     from core import sector_kernel
 
+    files = (ik_json.__file__, api_schemas.ik.__file__, core.ik.__file__)
     digest = hashlib.sha256(
-        Path(ik_json.__file__).read_bytes() + sector_kernel.FINGERPRINT.encode()
+        b"".join(Path(f).read_bytes() for f in files) + sector_kernel.FINGERPRINT.encode()
     ).hexdigest()[:12]
     pairs = [
         (ik_json._gather_count_s, ik_json._gather_count_k),
