@@ -62,15 +62,16 @@ def server(workers: int) -> Iterator[str]:
     proc = subprocess.Popen(cmd, env=env, cwd=ROOT)
     url = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 30
+        # ready: the kernels are compiled (a cold numba cache takes a while)
+        deadline = time.monotonic() + 300
         while True:
             try:
-                if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
+                if httpx.get(f"{url}/readyz", timeout=1).status_code == 200:
                     break
             except httpx.TransportError:
                 pass
             if time.monotonic() > deadline or proc.poll() is not None:
-                raise RuntimeError("mrobot serve did not start")
+                raise RuntimeError("mrobot serve did not become ready")
             time.sleep(0.1)
         yield url
     finally:

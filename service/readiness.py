@@ -1,4 +1,5 @@
-"""Readiness checks run by ``GET /readyz``: the data dir, and the job queue backend."""
+"""Readiness checks run by ``GET /readyz``: the data dir, the compiled kernels, and the job
+queue backend."""
 
 from __future__ import annotations
 
@@ -10,8 +11,16 @@ from pathlib import Path
 from typing import Protocol
 
 from service.settings import Settings
+from service.warmup import KERNELS_READY
 
-__all__ = ["Check", "ReadinessCheck", "data_dir_writable", "default_checks", "queue_reachable"]
+__all__ = [
+    "Check",
+    "ReadinessCheck",
+    "data_dir_writable",
+    "default_checks",
+    "kernels_compiled",
+    "queue_reachable",
+]
 
 
 @dataclass(frozen=True)
@@ -62,7 +71,15 @@ def queue_reachable(probe: QueueProbe) -> ReadinessCheck:
     return check
 
 
+def kernels_compiled(settings: Settings) -> Check:
+    """The FK and IK kernels are compiled (:mod:`service.warmup`); until then requests are
+    answered, more slowly, and the first ones wait for the compiler."""
+    if KERNELS_READY.is_set():
+        return Check("kernels", True, "compiled")
+    return Check("kernels", False, "compiling (requests are answered, more slowly)")
+
+
 def default_checks() -> list[ReadinessCheck]:
-    """The checks that need nothing but the settings: the data dir (``create_app`` adds the
-    queue's)."""
-    return [data_dir_writable]
+    """The checks that need nothing but the settings: the data dir and the kernels
+    (``create_app`` adds the queue's)."""
+    return [data_dir_writable, kernels_compiled]

@@ -39,6 +39,22 @@ def test_readyz_503_when_data_dir_unusable(make_client: ClientFactory, tmp_path)
     assert r.json()["checks"]["data_dir"]["ok"] is False
 
 
+def test_readyz_503_while_the_kernels_compile(client):
+    """GET /readyz is 503 naming the kernels while service.warmup compiles them, 200 after."""
+    from service.warmup import KERNELS_READY
+
+    KERNELS_READY.clear()
+    try:
+        r = client.get("/readyz")
+    finally:
+        KERNELS_READY.set()
+    assert r.status_code == 503
+    assert r.json()["checks"]["kernels"]["ok"] is False
+    r = client.get("/readyz")
+    assert r.status_code == 200
+    assert r.json()["checks"]["kernels"] == {"ok": True, "detail": "compiled"}
+
+
 def test_list_robots_names_every_preset(client):
     """GET /v1/robots lists every preset with its dof and description."""
     r = client.get("/v1/robots")

@@ -142,7 +142,7 @@ def test_fresh_venv_from_lock_runs_the_image_commands(tmp_path: Path) -> None:
     worker = Proc([mrobot, "worker", "--workers", "2"], env, tmp_path / "worker.log", cwd=run_dir)
     url = f"http://127.0.0.1:{port}"
     try:
-        wait_ready(url, timeout=60, what="the API")
+        wait_ready(url, timeout=300, what="the API")  # kernels compile: cold cache
         r = httpx.post(f"{url}/v1/jobs", json=job_body(6), timeout=30)
         assert r.status_code == 202, r.text
         st = wait_for(

@@ -318,7 +318,8 @@ def start_server(
     queue_url: str | None = None,
     **extra: str,
 ) -> tuple[Proc, str]:
-    """``mrobot serve`` on ``port``; returns it and its base URL once /healthz answers."""
+    """``mrobot serve`` on ``port``; returns it and its base URL once /healthz answers and
+    /readyz reports the kernels compiled (service.warmup; whatever the queue's state)."""
     proc = Proc(
         mrobot_argv("serve", "--host", "127.0.0.1", "--port", str(port), *args),
         job_env(data_dir, queue_url, **extra),
@@ -331,11 +332,19 @@ def start_server(
             raise AssertionError(f"mrobot serve exited early:\n{proc.output()}")
         try:
             if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
-                return proc, url
+                break
         except httpx.TransportError:
             time.sleep(0.1)
+    else:
+        proc.stop()
+        raise AssertionError(f"mrobot serve did not come up:\n{proc.output()}")
+    deadline = time.monotonic() + 300  # a cold numba cache compiles for a while
+    while time.monotonic() < deadline:
+        if httpx.get(f"{url}/readyz", timeout=10).json()["checks"]["kernels"]["ok"]:
+            return proc, url
+        time.sleep(0.2)
     proc.stop()
-    raise AssertionError(f"mrobot serve did not come up:\n{proc.output()}")
+    raise AssertionError(f"mrobot serve did not compile its kernels:\n{proc.output()}")
 
 
 def mcap_payloads(path: Path) -> list[tuple[str, int, bytes]]:

@@ -69,7 +69,14 @@ def test_real_server_answers(server):
     """The served API answers health, auth, robots, FK and IK over real HTTP."""
     with httpx.Client(base_url=server, timeout=30) as c:
         assert c.get("/healthz").json() == {"status": "ok"}
-        assert c.get("/readyz").status_code == 200
+        # ready once the kernels are compiled in the background (service.warmup): a cold
+        # numba cache takes a while, and /readyz says what it waits for meanwhile
+        deadline = time.monotonic() + 300
+        while (r := c.get("/readyz")).status_code != 200 and time.monotonic() < deadline:
+            assert r.status_code == 503
+            assert r.json()["checks"]["kernels"]["ok"] is False
+            time.sleep(0.2)
+        assert r.status_code == 200
         assert c.get("/v1/robots").status_code == 401
         h = {"Authorization": "Bearer tok"}
         assert c.get("/v1/robots", headers=h).status_code == 200

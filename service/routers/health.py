@@ -51,7 +51,8 @@ async def healthz() -> Response:
 
 @router.get("/readyz", response_model=Readiness, responses={503: {"model": Readiness}})
 def readyz(request: Request, settings: SettingsDep) -> JSONBytesResponse:
-    """Readiness: the data dir is writable (and, with the jobs, the queue is reachable).
+    """Readiness: the data dir is writable, the kernels are compiled (and, with the jobs,
+    the queue is reachable).
 
     The probe is open; with ``MROBOT_API_TOKEN`` set its details (paths, queue address,
     errors) are left out of the answer and logged instead."""

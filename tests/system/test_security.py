@@ -390,7 +390,7 @@ def test_image_env_writes_only_to_data_and_tmp(tmp_path: Path) -> None:
     )
     url = f"http://127.0.0.1:{port}"
     try:
-        wait_ready(url, timeout=60, what="mrobot serve")
+        wait_ready(url, timeout=300, what="mrobot serve")  # kernels compile: cold cache
         with httpx.Client(base_url=url, timeout=120) as api:
             job = api.post("/v1/jobs", json=job_body(2)).headers["location"]
             st = wait_for(
