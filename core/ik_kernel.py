@@ -13,8 +13,10 @@ compiled passes, with no temporaries:
   FK, checked against the limits, the wrist bend and the obstacles), their order, and the
   joint-limit sources of the forbidden arcs.
 
-Everything else (option checks, obstacle roots, messages, the body retry) stays in
-:mod:`core.ik`, which calls this module when numba is installed.
+:func:`solve_serial` runs both passes in one call, for a small batch without obstacles
+(whose roots :mod:`core.ik` computes between the passes). Everything else (option checks,
+obstacle roots, messages, the body retry) stays in :mod:`core.ik`, which calls this module
+when numba is installed.
 """
 
 from __future__ import annotations
@@ -49,7 +51,7 @@ from core.sector_kernel import (
     run_kernel,
 )
 
-__all__ = ["finish", "prepare", "retry_order"]
+__all__ = ["arc_room", "finish", "prepare", "retry_order", "solve_serial"]
 
 Array = NDArray[np.float64]
 

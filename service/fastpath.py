@@ -24,8 +24,8 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service.auth import has_token, route_path
 from service.kinematics import INLINE_MAX_BODY, forward_kinematics, plan_ik, run_ik
+from service.readiness import KERNELS_READY
 from service.responses import dump_json, send_json
-from service.warmup import KERNELS_READY
 
 __all__ = ["KinematicsFastPath"]
 

@@ -5,15 +5,16 @@ from __future__ import annotations
 
 import os
 import tempfile
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
 from service.settings import Settings
-from service.warmup import KERNELS_READY
 
 __all__ = [
+    "KERNELS_READY",
     "Check",
     "ReadinessCheck",
     "data_dir_writable",
@@ -69,6 +70,12 @@ def queue_reachable(probe: QueueProbe) -> ReadinessCheck:
         return Check("queue", ok, detail)
 
     return check
+
+
+KERNELS_READY = threading.Event()
+"""Set once :func:`service.warmup.warm_kernels` has run in this process (compiled code is
+per process). Here, not in :mod:`service.warmup`, so that importing the checks (as
+``mrobot worker`` does) imports no kinematics."""
 
 
 def kernels_compiled(settings: Settings) -> Check:

@@ -41,7 +41,7 @@ def test_readyz_503_when_data_dir_unusable(make_client: ClientFactory, tmp_path)
 
 def test_readyz_503_while_the_kernels_compile(client):
     """GET /readyz is 503 naming the kernels while service.warmup compiles them, 200 after."""
-    from service.warmup import KERNELS_READY
+    from service.readiness import KERNELS_READY
 
     KERNELS_READY.clear()
     try:

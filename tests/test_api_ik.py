@@ -625,7 +625,7 @@ def test_small_requests_go_to_the_routes_until_the_kernels_are_ready(client, mon
     """While the kernels compile (service.warmup), the fast path computes nothing on the
     event loop: small IK and FK requests are answered by the routes, with the same bytes."""
     import service.fastpath
-    from service.warmup import KERNELS_READY
+    from service.readiness import KERNELS_READY
 
     body = {"targets": [_POSE]}
     fk_body = {"joints": [[0.1] * 9]}
@@ -664,4 +664,4 @@ def test_warm_up_runs_every_request_without_error(monkeypatch):
     monkeypatch.setattr(service.warmup.log, "exception", lambda *a, **k: errors.append(a))
     service.warmup.warm_kernels(RobotCatalog())
     assert errors == []
-    assert service.warmup.KERNELS_READY.is_set()
+    assert service.readiness.KERNELS_READY.is_set()

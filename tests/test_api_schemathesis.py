@@ -32,6 +32,7 @@ schema = schemathesis.openapi.from_asgi("/openapi.json", APP)
     deadline=None,
     suppress_health_check=list(HealthCheck),
 )
-def test_no_server_errors(case):
-    """Generated requests to every operation never get a 5xx."""
+def test_no_server_errors(case, kernels_ready):
+    """Generated requests to every operation never get a 5xx (the kernels compiled first:
+    /readyz is 503 while they compile)."""
     case.call_and_validate(checks=[not_a_server_error])

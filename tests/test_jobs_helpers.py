@@ -340,9 +340,14 @@ def start_server(
         raise AssertionError(f"mrobot serve did not come up:\n{proc.output()}")
     deadline = time.monotonic() + 300  # a cold numba cache compiles for a while
     while time.monotonic() < deadline:
-        if httpx.get(f"{url}/readyz", timeout=10).json()["checks"]["kernels"]["ok"]:
-            return proc, url
-        time.sleep(0.2)
+        if proc.popen.poll() is not None:
+            raise AssertionError(f"mrobot serve exited while compiling:\n{proc.output()}")
+        try:
+            if httpx.get(f"{url}/readyz", timeout=10).json()["checks"]["kernels"]["ok"]:
+                return proc, url
+        except httpx.TransportError:
+            pass
+        time.sleep(0.5)
     proc.stop()
     raise AssertionError(f"mrobot serve did not compile its kernels:\n{proc.output()}")
 

@@ -38,16 +38,15 @@ def server(tmp_path):
         "MROBOT_API_TOKEN": "tok",
         "MROBOT_LOG_LEVEL": "warning",
     }
-    proc = subprocess.Popen(
-        serve_command(port), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
-    )
+    log = tmp_path / "serve.log"  # a file, not a pipe: nobody reads it while it runs
+    with open(log, "wb") as out:
+        proc = subprocess.Popen(serve_command(port), env=env, stdout=out, stderr=out)
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 30
     try:
         while time.monotonic() < deadline:
             if proc.poll() is not None:
-                out = proc.stdout.read().decode() if proc.stdout else ""
-                raise AssertionError(f"mrobot serve exited early:\n{out}")
+                raise AssertionError(f"mrobot serve exited early:\n{log.read_text()}")
             try:
                 if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
                     break
@@ -75,7 +74,7 @@ def test_real_server_answers(server):
         while (r := c.get("/readyz")).status_code != 200 and time.monotonic() < deadline:
             assert r.status_code == 503
             assert r.json()["checks"]["kernels"]["ok"] is False
-            time.sleep(0.2)
+            time.sleep(0.5)
         assert r.status_code == 200
         assert c.get("/v1/robots").status_code == 401
         h = {"Authorization": "Bearer tok"}

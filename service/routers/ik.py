@@ -26,9 +26,10 @@ router = APIRouter(prefix="/ik", tags=["kinematics"])
 async def post_ik(request: Request) -> JSONBytesResponse:
     """Batch IK: per-target status, solutions, feasible and forbidden alpha intervals.
 
-    Runs in the thread pool; small closed-form requests never get here, the fast path in
-    front of the routes (:mod:`service.fastpath`) answers them on the event loop (and hands
-    on the validated plan of other small requests)."""
+    Runs in the thread pool; small closed-form requests get here only while the kernels
+    compile (:mod:`service.warmup`): the fast path in front of the routes
+    (:mod:`service.fastpath`) answers them on the event loop (and hands on the validated
+    plan of other small requests)."""
     plan: IKPlan | None = getattr(request.state, "ik_plan", None)
     if plan is not None:
         return await run_in_threadpool(_run, plan)
