@@ -23,7 +23,7 @@ from service.errors import install_error_handlers
 from service.fastpath import KinematicsFastPath
 from service.limits import BodySizeLimit
 from service.openapi import install_openapi
-from service.readiness import default_checks, queue_reachable
+from service.readiness import KERNELS_READY, default_checks, queue_reachable
 from service.routers import fk, health, ik, jobs, reports, robots, trajectories, viewer
 from service.settings import Settings
 from service.warmup import start_warmup
@@ -100,7 +100,10 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     for name in catalog.names:
         catalog.content_hash(catalog.get(name))
     freeze_startup_heap()
-    start_warmup(catalog)
+    if settings.kernel_warmup:
+        start_warmup(catalog)
+    else:
+        KERNELS_READY.set()  # the first requests compile what they need
     if settings.embedded_worker:
         start_embedded_worker(app, settings)
     try:

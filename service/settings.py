@@ -54,6 +54,11 @@ class Settings(BaseSettings):
     embedded_worker: bool = Field(
         default=True, description="run the job queue consumer inside 'mrobot serve'"
     )
+    kernel_warmup: bool = Field(
+        default=True,
+        description="compile the FK/IK kernels in the background at startup (off: the "
+        "first requests compile them, small ones on the event loop)",
+    )
     job_workers: int = Field(
         default_factory=_cpu_count,
         ge=1,
@@ -121,6 +126,8 @@ environment (pydantic-settings, prefix MROBOT_):
   MROBOT_LOG_LEVEL       critical|error|warning|info|debug|trace (default info)
   MROBOT_WORKERS         uvicorn worker processes (default 1; --workers overrides)
   MROBOT_EMBEDDED_WORKER run the job consumer inside 'serve' (default true; --no-worker = false)
+  MROBOT_KERNEL_WARMUP   compile the FK/IK kernels in the background at startup (default
+                         true; /readyz is 503 until then)
   MROBOT_JOB_WORKERS     job worker processes per consumer (default: CPU count; --job-workers
                          for 'serve', --workers for 'worker')
   MROBOT_MAX_TRAJECTORY_STEPS  most steps of one POST /v1/trajectories (default 50000; 413)

@@ -116,3 +116,22 @@ def test_startup_freezes_the_heap_once(make_client: ClientFactory):
     assert frozen > 0
     make_client()
     assert gc.get_freeze_count() == frozen
+
+
+def test_without_the_warm_up_the_kernels_count_as_ready(make_client: ClientFactory):
+    """MROBOT_KERNEL_WARMUP=false: no warm-up thread, /readyz ready at once (the first
+    requests compile what they need)."""
+    import service.warmup
+    from service.readiness import KERNELS_READY
+
+    KERNELS_READY.clear()
+    thread = service.warmup._thread
+    try:
+        c = make_client(kernel_warmup=False)
+        assert KERNELS_READY.is_set()
+        assert service.warmup._thread is thread  # none started
+        r = c.get("/readyz")
+        assert r.status_code == 200
+        assert r.json()["checks"]["kernels"]["ok"] is True
+    finally:
+        KERNELS_READY.set()

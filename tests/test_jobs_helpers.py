@@ -34,6 +34,7 @@ FAST_ENV = {
     "MROBOT_JOB_STALE_S": "3",
     "MROBOT_JOB_SHUTDOWN_TIMEOUT_S": "10",
     "MROBOT_LOG_LEVEL": "warning",
+    "MROBOT_KERNEL_WARMUP": "false",  # the job servers answer no FK or IK
 }
 
 
