@@ -316,9 +316,10 @@ def _runs(starts: Any, widths: Any, state: Any, m: int, lo_out: Any, hi_out: Any
                 run_lo = s
             run_hi = s + widths[k]
         elif run_on:
-            cnt = _emit(lo_out, hi_out, cnt, run_lo, run_hi)
+            if run_hi > run_lo:  # cells narrower than an ulp of their start add nothing
+                cnt = _emit(lo_out, hi_out, cnt, run_lo, run_hi)
             run_on = False
-    if run_on:
+    if run_on and run_hi > run_lo:
         cnt = _emit(lo_out, hi_out, cnt, run_lo, run_hi)
     # normalise lo into [-pi, pi) and sort by lo (insertion sort: few arcs)
     n = min(cnt, lo_out.shape[0])
