@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 from api_schemas import ik as ik_schemas
 from api_schemas.ik import STATUS_TEXT, ik_results_batch
 from core import ik as core_ik
-from core import sector_kernel
+from core import ik_kernel, sector_kernel
 from core.ik import IKBatch, KernelRows
 
 __all__ = ["COMPILED_MIN_TARGETS", "ROWS_MAX_TARGETS", "ik_results_json"]
@@ -266,37 +266,31 @@ def _write_rows(write: bool, start: Any, first: Any, a: Any, out: Any) -> None:
 
 
 def _rows_gather(
-    count: Any,
-    joints: Any,
-    alpha: Any,
-    ep: Any,
-    er: Any,
-    slo: Any,
-    shi: Any,
-    scnt: Any,
-    ulo: Any,
-    uhi: Any,
-    ucnt: Any,
-    body_on: Any,
-    flo: Any,
-    fhi: Any,
-    fcnt: Any,
+    F: Any,
+    I: Any,
+    I8: Any,
+    Bo: Any,
+    dims: Any,
     trunk: Any,
     shoulder: Any,
-    branch: Any,
 ) -> Any:
-    """The numbers of a :class:`~core.ik.KernelRows` in output order, in one serial call:
-    ``(vals, first, forb_cnt (L, N), branch_id (N, S))``, the sources being the body
-    joints' (the whole circle where ``body_on``) and then the 14 arm joints' limits."""
+    """The numbers of a :class:`~core.ik.KernelRows` (its outputs' buffers and dims) in
+    output order, in one serial call: ``(vals, first, forb_cnt (L, N), branch_id (N, S))``,
+    the sources being the body joints' (the whole circle where a body joint is out of its
+    limits and the target in reach) and then the 14 arm joints' limits."""
+    v = ik_kernel._unpack(F, I, I8, Bo, *dims)
+    count, joints, alpha, ep, er = v[3], v[4], v[5], v[7], v[8]
+    branch, slo, shi, scnt, ulo, uhi, ucnt = v[6], v[9], v[10], v[11], v[12], v[13], v[14]
+    flo, fhi, fcnt, reach, bflags = v[15], v[16], v[17], v[19], v[20]
     N, S = count.shape[0], joints.shape[1]
-    B, J, R = body_on.shape[1], fcnt.shape[1], flo.shape[2]
+    B, J, R = bflags.shape[1], fcnt.shape[1], flo.shape[2]
     forb_lo = np.empty((B + J, N, R))
     forb_hi = np.empty((B + J, N, R))
     forb_cnt = np.zeros((B + J, N), np.int64)
     branch_id = np.zeros((N, S), np.int64)
     for i in range(N):
         for s in range(B):
-            if body_on[i, s]:
+            if bflags[i, s] and reach[i]:
                 forb_cnt[s, i] = 1
                 forb_lo[s, i, 0], forb_hi[s, i, 0] = -math.pi, math.pi
         for s in range(J):
@@ -338,12 +332,12 @@ def _rows_gather(
 
 def _rows_write(
     first: Any,
-    status: Any,
-    count: Any,
-    n: int,
+    F: Any,
+    I: Any,
+    I8: Any,
+    Bo: Any,
+    dims: Any,
     branch_id: Any,
-    scnt: Any,
-    fcnt: Any,
     forb_cnt: Any,
     forb_src: Any,
     msg_id: Any,
@@ -352,7 +346,10 @@ def _rows_write(
     str_off: Any,
 ) -> Any:
     """Both passes of :func:`_write_rows` in one serial call: the ``[...]`` bytes (the
-    arguments those of :func:`ik_results_json`'s ``rows`` tuple, less ``ends``)."""
+    arguments those of :func:`ik_results_json`'s ``rows`` tuple, less ``ends``, with the
+    outputs' buffers and dims for the arrays of the kernel rows)."""
+    v = ik_kernel._unpack(F, I, I8, Bo, *dims)
+    status, count, scnt, fcnt, n = v[0], v[3], v[11], v[14], dims[3]
     ends = np.empty(text.shape[0], np.int64)  # more than the numbers: one per byte
     _token_ends(text, ends)
     a = (
@@ -511,48 +508,16 @@ def _rows_json(rows: KernelRows) -> bytes:
     N = len(rows)
     if N == 0:
         return b"[]"
-    body_on = rows.body_on
-    if body_on is None:
-        body_on = np.zeros((N, len(rows.body_sources)), np.bool_)
     f64 = np.float64
-    joints = o["joints"]
     vals, first, forb_cnt, branch_id = _rows_gather(
-        o["count"],
-        joints,
-        o["alpha"],
-        o["ep"],
-        o["er"],
-        o["sol_lo"],
-        o["sol_hi"],
-        o["sol_cnt"],
-        o["ulo"],
-        o["uhi"],
-        o["ucnt"],
-        np.ascontiguousarray(body_on),
-        o["flo"],
-        o["fhi"],
-        o["fcnt"],
+        *o.buffers,
+        o.dims,
         np.ascontiguousarray(rows.trunk, f64),
         np.ascontiguousarray(rows.shoulder, f64),
-        o["branch"],
     )
     text = np.frombuffer(orjson.dumps(vals, option=orjson.OPT_SERIALIZE_NUMPY), np.uint8)
     src, msg, strs, str_off = _row_strings(rows)
-    out = _rows_write(
-        first,
-        o["status"],
-        o["count"],
-        joints.shape[2],
-        branch_id,
-        o["sol_cnt"],
-        o["ucnt"],
-        forb_cnt,
-        src,
-        msg,
-        text,
-        strs,
-        str_off,
-    )
+    out = _rows_write(first, *o.buffers, o.dims, branch_id, forb_cnt, src, msg, text, strs, str_off)
     return bytes(out)
 
 

@@ -311,7 +311,7 @@ class KernelRows:
         solver: ``"closed_form"``.
     """
 
-    out: dict[str, Any]
+    out: ik_kernel.KernelOutputs
     message: list[str]
     trunk: Array
     shoulder: Array
@@ -322,7 +322,7 @@ class KernelRows:
     solver: str = "closed_form"
 
     def __len__(self) -> int:
-        return int(self.out["status"].shape[0])
+        return self.out.N
 
     def batch(self) -> IKBatch:
         """The same rows as an :class:`IKBatch` (the sources that forbid nothing left out)."""
@@ -339,7 +339,7 @@ class KernelRows:
                     forbidden.append((name, _whole_circle(m)))
         # per source first: one integer index per used source, not three slices
         flo, fhi, fcnt = (out[k].swapaxes(0, 1) for k in ("flo", "fhi", "fcnt"))
-        used: list[bool] = fcnt.any(axis=1).tolist()
+        used: list[bool] = np.any(fcnt, axis=1).tolist()
         for s_, key in enumerate(self.joint_sources):
             if used[s_]:
                 forbidden.append((key, ArcSet(flo[s_], fhi[s_], fcnt[s_])))
@@ -843,7 +843,7 @@ def solve_batch_rows(
     cf = _ClosedForm(chain, g, targets, b_run, g_run, opts)
     if rows and cf.kernels:
         first = cf.kernel_rows()
-        if not (free and np.count_nonzero(first.out["status"])):
+        if not (free and first.out.n_bad):
             return first
         batch = first.batch()
     else:
@@ -1434,8 +1434,7 @@ class _ClosedForm:
         }
         self.obs = []
         if not o.obstacles and N < ik_kernel.FINISH_PARALLEL_MIN_ROWS:
-            out, circ, reach, bflags = ik_kernel.solve_serial(**kw)
-            body_bad = np.logical_or.reduce(bflags, axis=1)
+            out = ik_kernel.solve_serial(**kw)
         else:
             coef, th6, geo, circ, reach, bflags = ik_kernel.prepare(
                 kw["geom"],
@@ -1463,6 +1462,7 @@ class _ClosedForm:
                 kinds, data = sector_kernel.pack_obstacles(o.obstacles)
             roots, start = sector_kernel._pack_obstacles(self.obs, N)
             out = ik_kernel.finish(
+                bflags,
                 coef=coef,
                 th6=th6,
                 geo=geo,
@@ -1476,20 +1476,22 @@ class _ClosedForm:
                 obs_margin=float(OBSTACLE_MARGIN),
                 **kw,
             )
-        body_on = bflags & reach[:, None] if np.count_nonzero(body_bad) else None
+        # the arrays by name only where needed: a batch of ok rows leaves them packed
+        body_on = out["bflags"] & out["reach"][:, None] if out.n_body_bad else None
         obstacle = (
-            [(f"obstacle:{ob.id}", arcs) for ob, arcs in self._obstacle_arcs(reach)]
+            [(f"obstacle:{ob.id}", arcs) for ob, arcs in self._obstacle_arcs(out["reach"])]
             if o.obstacles
             else []
         )
-        status = out["status"]
         msg = [""] * N
         body_src = const["body_sources"]
-        if np.count_nonzero(status):
+        if out.n_bad:
             used = [] if body_on is None else list(zip(body_src, body_on.T, strict=True))
             used += zip(const["joint_sources"], out["fcnt"].T, strict=True)
             used += [(src, arcs.count) for src, arcs in obstacle]
-            msg = _messages(g, circ[:, 0], o.alpha, status, out["any_ok"], out["step_any"], used)
+            msg = _messages(
+                g, out["circ"][:, 0], o.alpha, out["status"], out["any_ok"], out["step_any"], used
+            )
         return KernelRows(
             out,
             msg,

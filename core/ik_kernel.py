@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import operator
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import numpy as np
@@ -51,7 +52,7 @@ from core.sector_kernel import (
     run_kernel,
 )
 
-__all__ = ["arc_room", "finish", "prepare", "retry_order", "solve_serial"]
+__all__ = ["KernelOutputs", "arc_room", "finish", "prepare", "retry_order", "solve_serial"]
 
 Array = NDArray[np.float64]
 
@@ -499,30 +500,32 @@ def _finish_kernel(
     rot_tol: float,
     S: int,
     R: int,
-) -> Any:
+    status: Any,
+    any_ok: Any,
+    step_any: Any,
+    count: Any,
+    joints: Any,
+    alpha: Any,
+    branch: Any,
+    ep: Any,
+    er: Any,
+    slo: Any,
+    shi: Any,
+    scnt: Any,
+    ulo: Any,
+    uhi: Any,
+    ucnt: Any,
+    flo: Any,
+    fhi: Any,
+    fcnt: Any,
+) -> None:
+    """Second pass into the outputs :data:`FINISH_OUTPUTS` (views of
+    :func:`_unpack`; every row is written whole)."""
     N = coef.shape[0]
     n = chain_lim.shape[0]
     # the union of the branches' arcs has at most as many arcs as the two elbow signs'
     # partitions have cells over 2, fewer than 2 R
     UR = 2 * R
-    ulo = np.full((N, UR), np.nan)
-    uhi = np.full((N, UR), np.nan)
-    ucnt = np.zeros(N, np.int64)
-    status = np.zeros(N, np.int8)
-    any_ok = np.zeros(N, np.bool_)
-    step_any = np.zeros(N, np.bool_)
-    count = np.zeros(N, np.int64)
-    joints = np.empty((N, S, n))
-    alpha = np.empty((N, S))
-    branch = np.zeros((N, S, 3), np.int8)
-    ep = np.empty((N, S))
-    er = np.empty((N, S))
-    slo = np.full((N, S, R), np.nan)
-    shi = np.full((N, S, R), np.nan)
-    scnt = np.zeros((N, S), np.int64)
-    flo = np.full((N, 14, R), np.nan)
-    fhi = np.full((N, 14, R), np.nan)
-    fcnt = np.zeros((N, 14), np.int64)
     have_seed = seeds.shape[0] > 0
     n_obs = obs_kind.shape[0]
     M = partition_size(obs_roots[0]) if N else 1
@@ -553,6 +556,16 @@ def _finish_kernel(
         epc = np.empty(S)
         erc = np.empty(S)
         for i in range(chunk * FINISH_CHUNK, min(N, (chunk + 1) * FINISH_CHUNK)):
+            # arcs and counts are read up to their counts: NaN and 0 beyond
+            ulo[i, :] = np.nan
+            uhi[i, :] = np.nan
+            slo[i, :, :] = np.nan
+            shi[i, :, :] = np.nan
+            flo[i, :, :] = np.nan
+            fhi[i, :, :] = np.nan
+            ucnt[i] = 0
+            scnt[i, :] = 0
+            fcnt[i, :] = 0
             jlw[:] = 0.0
             lo8[:] = np.nan
             hi8[:] = np.nan
@@ -763,26 +776,6 @@ def _finish_kernel(
                 _forbidden_row(
                     th6[i], lim, parts, widths, m_e, sides, report, flo[i], fhi[i], fcnt[i]
                 )
-    return (
-        status,
-        any_ok,
-        step_any,
-        count,
-        joints,
-        alpha,
-        branch,
-        ep,
-        er,
-        slo,
-        shi,
-        scnt,
-        ulo,
-        uhi,
-        ucnt,
-        flo,
-        fhi,
-        fcnt,
-    )
 
 
 FINISH_OUTPUTS = (
@@ -807,8 +800,122 @@ FINISH_OUTPUTS = (
 )
 """Names of the outputs of the second pass, in order."""
 
+PACKED_OUTPUTS = (*FINISH_OUTPUTS, "circ", "reach", "bflags", "body_bad")
+"""The arrays of :class:`KernelOutputs`: the second pass's, then the first pass's ``circ``,
+``reach``, body-limit flags, and the rows with any of them."""
+
 _finish_par = _njit(parallel=True)(_finish_kernel)
 _finish_ser = _njit()(_finish_kernel)
+
+
+@_njit()
+def _packed_sizes(N: int, S: int, R: int, n: int, nb: int) -> tuple[int, int, int, int]:
+    """Lengths of the float64, int64, int8 and bool buffers of :func:`_unpack`."""
+    nf = N * (S * n + 3 * S + 2 * S * R + 4 * R + 28 * R + 2)
+    return nf, N * (S + 16), N * (1 + 3 * S), N * (4 + nb)
+
+
+@_njit()
+def _unpack(F: Any, I: Any, I8: Any, Bo: Any, N: int, S: int, R: int, n: int, nb: int) -> Any:
+    """The arrays :data:`PACKED_OUTPUTS` as views of the buffers ``F`` (float64), ``I``
+    (int64), ``I8`` (int8) and ``Bo`` (bool) of :func:`_packed_sizes`: ``joints (N, S,
+    n)``, ``alpha, ep, er (N, S)``, ``sol_lo, sol_hi (N, S, R)``, ``ulo, uhi (N, 2 R)``,
+    ``flo, fhi (N, 14, R)``, ``circ (N, 2)``; ``count, ucnt (N,)``, ``sol_cnt (N, S)``,
+    ``fcnt (N, 14)``; ``status (N,)``, ``branch (N, S, 3)``; ``any_ok, step_any, reach,
+    body_bad (N,)``, ``bflags (N, nb)``."""
+    o = 0
+    joints = F[o : o + N * S * n].reshape((N, S, n))
+    o += N * S * n
+    alpha = F[o : o + N * S].reshape((N, S))
+    o += N * S
+    ep = F[o : o + N * S].reshape((N, S))
+    o += N * S
+    er = F[o : o + N * S].reshape((N, S))
+    o += N * S
+    slo = F[o : o + N * S * R].reshape((N, S, R))
+    o += N * S * R
+    shi = F[o : o + N * S * R].reshape((N, S, R))
+    o += N * S * R
+    ulo = F[o : o + N * 2 * R].reshape((N, 2 * R))
+    o += N * 2 * R
+    uhi = F[o : o + N * 2 * R].reshape((N, 2 * R))
+    o += N * 2 * R
+    flo = F[o : o + N * 14 * R].reshape((N, 14, R))
+    o += N * 14 * R
+    fhi = F[o : o + N * 14 * R].reshape((N, 14, R))
+    o += N * 14 * R
+    circ = F[o : o + N * 2].reshape((N, 2))
+    count = I[0:N]
+    scnt = I[N : N + N * S].reshape((N, S))
+    o = N + N * S
+    ucnt = I[o : o + N]
+    fcnt = I[o + N : o + 15 * N].reshape((N, 14))
+    status = I8[0:N]
+    branch = I8[N : N + 3 * N * S].reshape((N, S, 3))
+    any_ok = Bo[0:N]
+    step_any = Bo[N : 2 * N]
+    reach = Bo[2 * N : 3 * N]
+    body_bad = Bo[3 * N : 4 * N]
+    bflags = Bo[4 * N : 4 * N + N * nb].reshape((N, nb))
+    return (
+        status, any_ok, step_any, count, joints, alpha, branch, ep, er, slo, shi, scnt,
+        ulo, uhi, ucnt, flo, fhi, fcnt, circ, reach, bflags, body_bad,
+    )  # fmt: skip
+
+
+@_njit()
+def _packed(N: int, S: int, R: int, n: int, nb: int) -> Any:
+    nf, ni, ni8, nbo = _packed_sizes(N, S, R, n, nb)
+    return np.empty(nf), np.empty(ni, np.int64), np.empty(ni8, np.int8), np.empty(nbo, np.bool_)
+
+
+_PACKED_INDEX = {name: k for k, name in enumerate(PACKED_OUTPUTS)}
+
+
+class KernelOutputs(Mapping[str, NDArray[Any]]):
+    """The compiled passes' outputs by name (:data:`PACKED_OUTPUTS`), held in four
+    buffers: a small batch's call returns 4 arrays, not 22 (each costs numba about
+    0.35 us to hand to Python), and the JSON writer reads the buffers as they are.
+
+    Attributes:
+        buffers: ``(F, I, I8, Bo)`` of :func:`_unpack`.
+        dims: ``(N, S, R, n, nb)``: rows, solution slots, arc room, joints, body flags.
+        n_bad: rows whose status is not ok.
+        n_body_bad: rows with a body joint out of its limits.
+    """
+
+    __slots__ = ("_views", "buffers", "dims", "n_bad", "n_body_bad")
+
+    def __init__(
+        self,
+        buffers: tuple[Array, NDArray[np.int64], NDArray[np.int8], NDArray[np.bool_]],
+        dims: tuple[int, int, int, int, int],
+        n_bad: int,
+        n_body_bad: int,
+    ) -> None:
+        self.buffers, self.dims = buffers, dims
+        self.n_bad, self.n_body_bad = n_bad, n_body_bad
+        self._views: tuple[NDArray[Any], ...] | None = None
+
+    @property
+    def N(self) -> int:
+        """Rows."""
+        return self.dims[0]
+
+    def views(self) -> tuple[NDArray[Any], ...]:
+        """Every array, in :data:`PACKED_OUTPUTS` order (made once)."""
+        if self._views is None:
+            self._views = _unpack(*self.buffers, *self.dims)
+        return self._views
+
+    def __getitem__(self, name: str) -> NDArray[Any]:
+        return self.views()[_PACKED_INDEX[name]]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(PACKED_OUTPUTS)
+
+    def __len__(self) -> int:
+        return len(PACKED_OUTPUTS)
 
 
 def prepare(
@@ -864,16 +971,23 @@ def arc_room(obs_roots: Array) -> int:
     return 13 + obs_roots.shape[1] * obs_roots.shape[2] // 2 + 1
 
 
-def finish(**kw: Any) -> dict[str, Any]:
+def finish(bflags: NDArray[np.bool_], **kw: Any) -> KernelOutputs:
     """Second pass; keyword arguments as :func:`_finish_kernel`'s inputs (names of the
-    module's inputs, see :meth:`core.ik._ClosedForm.kernel_rows`; others are ignored).
-    Returns the outputs by name (:data:`FINISH_OUTPUTS`)."""
+    module's inputs, see :meth:`core.ik._ClosedForm.kernel_rows`; others are ignored),
+    and the first pass's body-limit flags ``bflags``."""
     N = kw["coef"].shape[0]
     S = 8 if kw["all_branches"] else 1
     R = arc_room(kw["obs_roots"])
+    dims = (N, S, R, kw["chain_lim"].shape[0], bflags.shape[1])
+    out = KernelOutputs(_packed(*dims), dims, 0, 0)
+    v = out.views()
+    v[-4][...], v[-3][...], v[-2][...] = kw["circ"], kw["reach"], bflags
+    v[-1][...] = kw["body_bad"]
     parallel = N >= FINISH_PARALLEL_MIN_ROWS
-    res = run_kernel(_finish_par, _finish_ser, parallel, *_finish_args(kw), S, R)
-    return dict(zip(FINISH_OUTPUTS, res, strict=True))
+    run_kernel(_finish_par, _finish_ser, parallel, *_finish_args(kw), S, R, *v[:-4])
+    out.n_bad = int(np.count_nonzero(v[0]))
+    out.n_body_bad = int(np.count_nonzero(v[-1]))
+    return out
 
 
 FINISH_INPUTS = (
@@ -974,42 +1088,55 @@ def _solve_kernel(
     S: int,
     R: int,
 ) -> Any:
-    """Both passes over rows without obstacles in one serial call: the second pass's
-    outputs, then ``circ``, ``reach`` and the body-limit flags of the first."""
+    """Both passes over rows without obstacles in one serial call: the buffers of
+    :func:`_unpack`, the rows not ok and the rows with a body joint out of its limits."""
     N = pos.shape[0]
+    n = chain_lim.shape[0]
+    nb = 2 * body_limits.shape[0]
+    F, I, I8, Bo = _packed(N, S, R, n, nb)
+    v = _unpack(F, I, I8, Bo, N, S, R, n, nb)
+    circ, reach, bflags, body_bad = v[18], v[19], v[20], v[21]
     coef = np.empty((N, 2, 6, 3, 3))
     th6 = np.empty((N, 2))
     geo = np.empty((N, 26))
-    circ = np.empty((N, 2))
-    reach = np.empty(N, np.bool_)
-    bflags = np.zeros((N, 2 * body_limits.shape[0]), np.bool_)
     _prepare_ser(
         geom, pos, rot, five, hand, beta, gamma, prev3, prev5, coef, th6, geo, circ, reach,
         body_limits, bflags,
     )  # fmt: skip
-    body_bad = np.zeros(N, np.bool_)
+    n_body = 0
     for i in range(N):
-        for k in range(bflags.shape[1]):
-            body_bad[i] = body_bad[i] or bflags[i, k]
-    out = _finish_ser(
+        bad = False
+        for k in range(nb):
+            bad = bad or bflags[i, k]
+        body_bad[i] = bad
+        n_body += bad
+    _finish_ser(
         geom, body, coef, th6, geo, circ, reach, body_bad, lim, chain_lim, pos, rot, five,
         hand, roll, beta, gamma, prev3, prev7, mode, ta, inset, seeds, max_step,
         all_branches, np.empty((N, 0, 1)), np.empty((N, 0), np.bool_),
         np.empty(0, np.int64), np.empty((0, 17)), radii, 0.0, pos_tol, rot_tol, S, R,
+        v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8], v[9], v[10], v[11], v[12],
+        v[13], v[14], v[15], v[16], v[17],
     )  # fmt: skip
-    return out, circ, reach, bflags
+    n_bad = 0
+    for i in range(N):
+        n_bad += v[0][i] != 0
+    return F, I, I8, Bo, n_bad, n_body
 
 
-def solve_serial(**kw: Any) -> tuple[dict[str, Any], Array, NDArray[np.bool_], NDArray[np.bool_]]:
+_NO_ROOTS_ROOM = arc_room(np.empty((0, 0, 1)))
+""":func:`arc_room` without obstacles."""
+
+
+def solve_serial(**kw: Any) -> KernelOutputs:
     """Both passes in one serial call, for a batch without obstacles: keyword arguments
-    :data:`SOLVE_INPUTS` (those of :func:`prepare` and :func:`finish`). Returns the
-    second pass's outputs by name (:data:`FINISH_OUTPUTS`), ``circ``, ``reach`` and the
-    body-limit flags (as :func:`prepare` gives them)."""
+    :data:`SOLVE_INPUTS` (those of :func:`prepare` and :func:`finish`)."""
     S = 8 if kw["all_branches"] else 1
-    R = arc_room(np.empty((0, 0, 1)))
     kernel: Any = _solve_kernel  # numba's dispatcher: the arguments are checked there
-    out, circ, reach, bflags = kernel(*_solve_args(kw), S, R)
-    return dict(zip(FINISH_OUTPUTS, out, strict=True)), circ, reach, bflags
+    F, I, I8, Bo, n_bad, n_body = kernel(*_solve_args(kw), S, _NO_ROOTS_ROOM)
+    N = kw["pos"].shape[0]
+    dims = (N, S, _NO_ROOTS_ROOM, kw["chain_lim"].shape[0], 2 * kw["body_limits"].shape[0])
+    return KernelOutputs((F, I, I8, Bo), dims, n_bad, n_body)
 
 
 _solve_args = operator.itemgetter(*SOLVE_INPUTS)
