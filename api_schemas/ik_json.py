@@ -464,7 +464,9 @@ ROWS_MAX_TARGETS = 256
 :func:`_rows_json`; larger ones, or with obstacles, become an :class:`IKBatch` first."""
 
 _ROW_TABLES: dict[tuple[str, ...], tuple[list[bytes], NDArray[np.int64]]] = {}
-_OK_TABLES: dict[tuple[str, ...], tuple[NDArray[np.uint8], NDArray[np.int64]]] = {}
+_OK_TABLES: dict[
+    tuple[str, ...], tuple[NDArray[np.int64], NDArray[np.uint8], NDArray[np.int64]]
+] = {}
 _MAX_TABLES = 64  # inline robots name their own joints: bound the caches
 
 
@@ -483,12 +485,14 @@ def _row_strings(
     pieces, src = got
     L, N = len(pieces), len(rows)
     if not any(rows.message):
-        table = _OK_TABLES.get(names)
-        if table is None:
-            table = _table([*pieces, b'""'])
+        ok = _OK_TABLES.get(names)
+        if ok is None:
+            # every row's message id is L (""): a slice of one array, not a new one
+            ok = (np.full(ROWS_MAX_TARGETS, L, np.int64), *_table([*pieces, b'""']))
             if len(_OK_TABLES) < _MAX_TABLES:
-                _OK_TABLES[names] = table
-        return src, np.full(N, L, np.int64), *table
+                _OK_TABLES[names] = ok
+        ids = ok[0][:N] if ok[0].shape[0] >= N else np.full(N, L, np.int64)
+        return src, ids, ok[1], ok[2]
     index: dict[str, int] = {}
     extra: list[bytes] = []
     ids = np.empty(N, np.int64)
