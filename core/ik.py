@@ -1231,7 +1231,9 @@ def _retry_body(
             break
         k = order[rows, rank]
         idx = pending[rows]
-        sub = _ClosedForm(chain, g, targets.rows(idx), B[rows, k], G[rows, k], opts.rows(idx)).run()
+        # only the ok rows of a rank's run are kept, but for the nearest grid point's
+        sub = _ClosedForm(chain, g, targets.rows(idx), B[rows, k], G[rows, k], opts.rows(idx))
+        sub = sub.run(explain=rank == 0)
         if rank == 0:
             nearest = (rows, sub)
         good = sub.status == 0
@@ -1384,12 +1386,9 @@ class _ClosedForm:
         body_src = list(zip(_limit_sources(self.chain.joint_names[:2]), masks, strict=True))
         return body_src, out[0] | out[1]
 
-    def _run_compiled(self) -> IKBatch:
-        """:meth:`run` through the compiled passes of :mod:`core.ik_kernel`."""
-        return self.kernel_rows().batch()
-
-    def kernel_rows(self) -> KernelRows:
-        """The compiled passes of :mod:`core.ik_kernel`, their outputs as they come."""
+    def kernel_rows(self, explain: bool = True) -> KernelRows:
+        """The compiled passes of :mod:`core.ik_kernel`, their outputs as they come
+        (``explain`` as in :meth:`run`)."""
         g, t, N, o = self.g, self.t, self.N, self.o
         const = _compiled_constants(self.chain, g)
         zeros = np.zeros(N)
@@ -1485,7 +1484,7 @@ class _ClosedForm:
         )
         msg = [""] * N
         body_src = const["body_sources"]
-        if out.n_bad:
+        if out.n_bad and explain:
             used = [] if body_on is None else list(zip(body_src, body_on.T, strict=True))
             used += zip(const["joint_sources"], out["fcnt"].T, strict=True)
             used += [(src, arcs.count) for src, arcs in obstacle]
@@ -1536,10 +1535,12 @@ class _ClosedForm:
             ok &= ~_obstacle_blocked(roots[rows], blocked[rows], M)
         return (S, W, M, J), ArcSet(*runs(S, W, ok)), np.sum(W * jok, axis=1)
 
-    def run(self) -> IKBatch:
-        """All branches, the policy, the solutions and their explanations."""
+    def run(self, explain: bool = True) -> IKBatch:
+        """All branches, the policy, the solutions and their explanations (without
+        ``explain``, the rows that are not ok get no message: for callers that keep only
+        the ok rows)."""
         if self.kernels:
-            return self._run_compiled()
+            return self.kernel_rows(explain).batch()
         self.prepare()
         g, t, N, o = self.g, self.t, self.N, self.o
         tol = TOLERANCES["limit_rad"]
@@ -1641,7 +1642,7 @@ class _ClosedForm:
         status = np.where(~reach, 1, np.where(count > 0, 0, 2)).astype(np.int8)
         step_any = np.asarray(step_fail.any(axis=1), dtype=bool)
         counts = [(src, arcs.count) for src, arcs in forbidden]
-        msg = _messages(g, c.d, o.alpha, status, any_ok, step_any, counts)
+        msg = _messages(g, c.d, o.alpha, status, any_ok, step_any, counts) if explain else [""] * N
         trunk = self.beta if g.body else np.full(N, np.nan)
         shoulder = self.gamma if g.body else np.full(N, np.nan)
         return IKBatch(
