@@ -1232,8 +1232,8 @@ def _retry_body(
         k = order[rows, rank]
         idx = pending[rows]
         # only the ok rows of a rank's run are kept, but for the nearest grid point's
-        sub = _ClosedForm(chain, g, targets.rows(idx), B[rows, k], G[rows, k], opts.rows(idx))
-        sub = sub.run(explain=rank == 0)
+        cf = _ClosedForm(chain, g, targets.rows(idx), B[rows, k], G[rows, k], opts.rows(idx))
+        sub = cf.run(explain=rank == 0)
         if rank == 0:
             nearest = (rows, sub)
         good = sub.status == 0
