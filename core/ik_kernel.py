@@ -67,6 +67,10 @@ serial, 0.43 ms threaded for 64 rows)."""
 FINISH_CHUNK = 16
 """Rows of the second pass that share one set of scratch arrays."""
 
+PREPARE_CHUNK = 64
+"""Rows of the first pass that share one set of scratch arrays (allocated per row, they
+made the threaded pass slower than the serial one)."""
+
 
 @_njit()
 def _mat_ry_rz(c1: float, s1: float, c2: float, s2: float, out: Any) -> None:
@@ -131,142 +135,134 @@ def _prepare_kernel(
     l0, l1, l23, lu, lf, lh = geom[0], geom[1], geom[2], geom[3], geom[4], geom[5]
     r_lo, r_hi = abs(lu - lf), lu + lf
     N = pos.shape[0]
-    for i in _prange(N):
-        # body joints outside their limits (lower, upper side) forbid everything
-        for k in range(blim.shape[0]):
-            val = beta[i] if k == 0 else gamma[i]
-            out = not _inside(val, blim[k, 0], blim[k, 1])
-            low = _lower_side(val, blim[k, 0], blim[k, 1])
-            bflags[i, 2 * k] = out and low
-            bflags[i, 2 * k + 1] = out and not low
-        Rsh = np.empty((3, 3))
-        cb, sb = math.cos(beta[i]), math.sin(beta[i])
-        cg, sg = math.cos(gamma[i]), math.sin(gamma[i])
-        Rsh[0, 0], Rsh[0, 1], Rsh[0, 2] = cb, -sb * cg, sb * sg
-        Rsh[1, 0], Rsh[1, 1], Rsh[1, 2] = sb, cb * cg, -cb * sg
-        Rsh[2, 0], Rsh[2, 1], Rsh[2, 2] = 0.0, sg, cg
-        y = l1 + l23 * cg
-        psh = np.empty(3)
-        psh[0], psh[1], psh[2] = -sb * y, cb * y, l0 + l23 * sg
-        # target point and hand in the shoulder frame
-        p = np.empty(3)
-        h = np.empty(3)
-        for k in range(3):
-            p[k] = (
-                Rsh[0, k] * (pos[i, 0] - psh[0])
-                + Rsh[1, k] * (pos[i, 1] - psh[1])
-                + Rsh[2, k] * (pos[i, 2] - psh[2])
-            )
-            h[k] = Rsh[0, k] * hand[i, 0] + Rsh[1, k] * hand[i, 1] + Rsh[2, k] * hand[i, 2]
-        W = np.empty(3)
-        for k in range(3):
-            W[k] = p[k] - lh * h[k]
-        d = math.sqrt(W[0] * W[0] + W[1] * W[1] + W[2] * W[2])
-        reach[i] = d > 1e-12 and d <= r_hi + REACH_TOL and d >= r_lo - REACH_TOL
-        ds = d if d > 1e-12 else 1.0
-        n = np.empty(3)
-        for k in range(3):
-            n[k] = W[k] / ds
-        a_c = (lu * lu - lf * lf + ds * ds) / (2.0 * ds)
-        r = math.sqrt(max(lu * lu - a_c * a_c, 0.0))
-        if r < STRETCHED_R * (lu + lf):
-            r = 0.0
-        # alpha = 0 along "down" (-z of the shoulder frame rows), x as the fallback
-        dn = -(Rsh[2, 0] * n[0] + Rsh[2, 1] * n[1] + Rsh[2, 2] * n[2])
-        u = np.empty(3)
-        for k in range(3):
-            u[k] = -Rsh[2, k] - dn * n[k]
-        margin = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
-        if margin < REFERENCE_EPS:
-            fn = Rsh[0, 0] * n[0] + Rsh[0, 1] * n[1] + Rsh[0, 2] * n[2]
+    # rows in chunks of PREPARE_CHUNK with one set of scratch arrays per chunk
+    for chunk in _prange((N + PREPARE_CHUNK - 1) // PREPARE_CHUNK):
+        Rsh, Rt, R03, R05, tmp = (np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)),
+                                  np.empty((3, 3)), np.empty((3, 3)))  # fmt: skip
+        psh, p, h, W, n = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+        u, v, x, E = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+        for i in range(chunk * PREPARE_CHUNK, min(N, (chunk + 1) * PREPARE_CHUNK)):
+            # body joints outside their limits (lower, upper side) forbid everything
+            for k in range(blim.shape[0]):
+                val = beta[i] if k == 0 else gamma[i]
+                out = not _inside(val, blim[k, 0], blim[k, 1])
+                low = _lower_side(val, blim[k, 0], blim[k, 1])
+                bflags[i, 2 * k] = out and low
+                bflags[i, 2 * k + 1] = out and not low
+            cb, sb = math.cos(beta[i]), math.sin(beta[i])
+            cg, sg = math.cos(gamma[i]), math.sin(gamma[i])
+            Rsh[0, 0], Rsh[0, 1], Rsh[0, 2] = cb, -sb * cg, sb * sg
+            Rsh[1, 0], Rsh[1, 1], Rsh[1, 2] = sb, cb * cg, -cb * sg
+            Rsh[2, 0], Rsh[2, 1], Rsh[2, 2] = 0.0, sg, cg
+            y = l1 + l23 * cg
+            psh[0], psh[1], psh[2] = -sb * y, cb * y, l0 + l23 * sg
+            # target point and hand in the shoulder frame
             for k in range(3):
-                u[k] = Rsh[0, k] - fn * n[k]
-        un = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
-        for k in range(3):
-            u[k] /= un
-        v = np.empty(3)
-        v[0] = n[1] * u[2] - n[2] * u[1]
-        v[1] = n[2] * u[0] - n[0] * u[2]
-        v[2] = n[0] * u[1] - n[1] * u[0]
-        # target rotation in the shoulder frame (5-D rows: a frame with column 1 = hand)
-        Rt = np.empty((3, 3))
-        if five[i]:
-            hx, hz = (1.0, 0.0) if abs(h[0]) < 0.9 else (0.0, 1.0)
-            dot = hx * h[0] + hz * h[2]
-            x = np.empty(3)
-            x[0], x[1], x[2] = hx - dot * h[0], -dot * h[1], hz - dot * h[2]
-            xn = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+                p[k] = (
+                    Rsh[0, k] * (pos[i, 0] - psh[0])
+                    + Rsh[1, k] * (pos[i, 1] - psh[1])
+                    + Rsh[2, k] * (pos[i, 2] - psh[2])
+                )
+                h[k] = Rsh[0, k] * hand[i, 0] + Rsh[1, k] * hand[i, 1] + Rsh[2, k] * hand[i, 2]
             for k in range(3):
-                x[k] /= xn
-            Rt[0, 0], Rt[1, 0], Rt[2, 0] = x[0], x[1], x[2]
-            Rt[0, 1], Rt[1, 1], Rt[2, 1] = h[0], h[1], h[2]
-            Rt[0, 2] = x[1] * h[2] - x[2] * h[1]
-            Rt[1, 2] = x[2] * h[0] - x[0] * h[2]
-            Rt[2, 2] = x[0] * h[1] - x[1] * h[0]
-        else:
-            for a in range(3):
-                for b in range(3):
-                    Rt[a, b] = Rsh[0, a] * rot[i, 0, b] + Rsh[1, a] * rot[i, 1, b]
-                    Rt[a, b] += Rsh[2, a] * rot[i, 2, b]
-        # IK at alpha = 0, shoulder sign +1, both elbow signs (spec 6.2 steps 3-5)
-        E = np.empty(3)
-        for k in range(3):
-            E[k] = a_c * n[k] + r * u[k]
-        a0, a1, a2 = E[0] / lu, E[1] / lu, E[2] / lu
-        s4 = math.hypot(a0, a2)
-        th4 = math.atan2(s4, a1)
-        th3 = prev3[i] if abs(s4) < SINGULAR_SIN else math.atan2(a2, -a0)
-        c3, s3, c4, s4 = math.cos(th3), math.sin(th3), math.cos(th4), math.sin(th4)
-        f0, f1, f2 = (W[0] - E[0]) / lf, (W[1] - E[1]) / lf, (W[2] - E[2]) / lf
-        x1 = c3 * f0 - s3 * f2
-        z1 = s3 * f0 + c3 * f2
-        fx = c4 * x1 + s4 * f1
-        fy = -s4 * x1 + c4 * f1
-        fz = z1
-        R03 = np.empty((3, 3))
-        _mat_ry_rz(c3, s3, c4, s4, R03)
-        R05 = np.empty((3, 3))
-        tmp = np.empty((3, 3))
-        for e in range(2):
-            sgn = 1.0 if e == 0 else -1.0
-            hyp = math.hypot(fx, fz)
-            t6 = sgn * math.atan2(hyp, fy)
-            th5 = prev5[i] if hyp < SINGULAR_SIN else math.atan2(sgn * fz, -sgn * fx)
-            _mul_ry(R03, math.cos(th5), math.sin(th5), R05)
-            t6w = _wrap(t6)
-            th6[i, e] = t6w
-            C = coef[i, e]
-            # P = n n^T R05, Q = R05 - P, K = hat(n) R05
-            for a in range(3):
-                for b in range(3):
-                    nr = n[0] * R05[0, b] + n[1] * R05[1, b] + n[2] * R05[2, b]
-                    C[0, a, b] = n[a] * nr
-                    C[1, a, b] = R05[a, b] - n[a] * nr
-            for b in range(3):
-                C[2, 0, b] = -n[2] * R05[1, b] + n[1] * R05[2, b]
-                C[2, 1, b] = n[2] * R05[0, b] - n[0] * R05[2, b]
-                C[2, 2, b] = -n[1] * R05[0, b] + n[0] * R05[1, b]
-            # wrist forms: Rz(th6)^T M^T R_t for M in P, Q, K
-            c6, s6 = math.cos(t6w), math.sin(t6w)
-            for m in range(3):
-                # tmp = M^T R_t
+                W[k] = p[k] - lh * h[k]
+            d = math.sqrt(W[0] * W[0] + W[1] * W[1] + W[2] * W[2])
+            reach[i] = d > 1e-12 and d <= r_hi + REACH_TOL and d >= r_lo - REACH_TOL
+            ds = d if d > 1e-12 else 1.0
+            for k in range(3):
+                n[k] = W[k] / ds
+            a_c = (lu * lu - lf * lf + ds * ds) / (2.0 * ds)
+            r = math.sqrt(max(lu * lu - a_c * a_c, 0.0))
+            if r < STRETCHED_R * (lu + lf):
+                r = 0.0
+            # alpha = 0 along "down" (-z of the shoulder frame rows), x as the fallback
+            dn = -(Rsh[2, 0] * n[0] + Rsh[2, 1] * n[1] + Rsh[2, 2] * n[2])
+            for k in range(3):
+                u[k] = -Rsh[2, k] - dn * n[k]
+            margin = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+            if margin < REFERENCE_EPS:
+                fn = Rsh[0, 0] * n[0] + Rsh[0, 1] * n[1] + Rsh[0, 2] * n[2]
+                for k in range(3):
+                    u[k] = Rsh[0, k] - fn * n[k]
+            un = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+            for k in range(3):
+                u[k] /= un
+            v[0] = n[1] * u[2] - n[2] * u[1]
+            v[1] = n[2] * u[0] - n[0] * u[2]
+            v[2] = n[0] * u[1] - n[1] * u[0]
+            # target rotation in the shoulder frame (5-D rows: a frame with column 1 = hand)
+            if five[i]:
+                hx, hz = (1.0, 0.0) if abs(h[0]) < 0.9 else (0.0, 1.0)
+                dot = hx * h[0] + hz * h[2]
+                x[0], x[1], x[2] = hx - dot * h[0], -dot * h[1], hz - dot * h[2]
+                xn = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+                for k in range(3):
+                    x[k] /= xn
+                Rt[0, 0], Rt[1, 0], Rt[2, 0] = x[0], x[1], x[2]
+                Rt[0, 1], Rt[1, 1], Rt[2, 1] = h[0], h[1], h[2]
+                Rt[0, 2] = x[1] * h[2] - x[2] * h[1]
+                Rt[1, 2] = x[2] * h[0] - x[0] * h[2]
+                Rt[2, 2] = x[0] * h[1] - x[1] * h[0]
+            else:
                 for a in range(3):
                     for b in range(3):
-                        tmp[a, b] = C[m, 0, a] * Rt[0, b] + C[m, 1, a] * Rt[1, b]
-                        tmp[a, b] += C[m, 2, a] * Rt[2, b]
+                        Rt[a, b] = Rsh[0, a] * rot[i, 0, b] + Rsh[1, a] * rot[i, 1, b]
+                        Rt[a, b] += Rsh[2, a] * rot[i, 2, b]
+            # IK at alpha = 0, shoulder sign +1, both elbow signs (spec 6.2 steps 3-5)
+            for k in range(3):
+                E[k] = a_c * n[k] + r * u[k]
+            a0, a1, a2 = E[0] / lu, E[1] / lu, E[2] / lu
+            s4 = math.hypot(a0, a2)
+            th4 = math.atan2(s4, a1)
+            th3 = prev3[i] if abs(s4) < SINGULAR_SIN else math.atan2(a2, -a0)
+            c3, s3, c4, s4 = math.cos(th3), math.sin(th3), math.cos(th4), math.sin(th4)
+            f0, f1, f2 = (W[0] - E[0]) / lf, (W[1] - E[1]) / lf, (W[2] - E[2]) / lf
+            x1 = c3 * f0 - s3 * f2
+            z1 = s3 * f0 + c3 * f2
+            fx = c4 * x1 + s4 * f1
+            fy = -s4 * x1 + c4 * f1
+            fz = z1
+            _mat_ry_rz(c3, s3, c4, s4, R03)
+            for e in range(2):
+                sgn = 1.0 if e == 0 else -1.0
+                hyp = math.hypot(fx, fz)
+                t6 = sgn * math.atan2(hyp, fy)
+                th5 = prev5[i] if hyp < SINGULAR_SIN else math.atan2(sgn * fz, -sgn * fx)
+                _mul_ry(R03, math.cos(th5), math.sin(th5), R05)
+                t6w = _wrap(t6)
+                th6[i, e] = t6w
+                C = coef[i, e]
+                # P = n n^T R05, Q = R05 - P, K = hat(n) R05
+                for a in range(3):
+                    for b in range(3):
+                        nr = n[0] * R05[0, b] + n[1] * R05[1, b] + n[2] * R05[2, b]
+                        C[0, a, b] = n[a] * nr
+                        C[1, a, b] = R05[a, b] - n[a] * nr
                 for b in range(3):
-                    C[3 + m, 0, b] = c6 * tmp[0, b] + s6 * tmp[1, b]
-                    C[3 + m, 1, b] = -s6 * tmp[0, b] + c6 * tmp[1, b]
-                    C[3 + m, 2, b] = tmp[2, b]
-        # circle and frame for the obstacle kernel: a_c, r, n, u, v, R_sh, p_sh, W'
-        g = geo[i]
-        g[0], g[1] = a_c, r
-        for k in range(3):
-            g[2 + k], g[5 + k], g[8 + k] = n[k], u[k], v[k]
-            g[20 + k], g[23 + k] = psh[k], W[k]
-            for j in range(3):
-                g[11 + 3 * k + j] = Rsh[k, j]
-        circ[i, 0], circ[i, 1] = d, r
+                    C[2, 0, b] = -n[2] * R05[1, b] + n[1] * R05[2, b]
+                    C[2, 1, b] = n[2] * R05[0, b] - n[0] * R05[2, b]
+                    C[2, 2, b] = -n[1] * R05[0, b] + n[0] * R05[1, b]
+                # wrist forms: Rz(th6)^T M^T R_t for M in P, Q, K
+                c6, s6 = math.cos(t6w), math.sin(t6w)
+                for m in range(3):
+                    # tmp = M^T R_t
+                    for a in range(3):
+                        for b in range(3):
+                            tmp[a, b] = C[m, 0, a] * Rt[0, b] + C[m, 1, a] * Rt[1, b]
+                            tmp[a, b] += C[m, 2, a] * Rt[2, b]
+                    for b in range(3):
+                        C[3 + m, 0, b] = c6 * tmp[0, b] + s6 * tmp[1, b]
+                        C[3 + m, 1, b] = -s6 * tmp[0, b] + c6 * tmp[1, b]
+                        C[3 + m, 2, b] = tmp[2, b]
+            # circle and frame for the obstacle kernel: a_c, r, n, u, v, R_sh, p_sh, W'
+            g = geo[i]
+            g[0], g[1] = a_c, r
+            for k in range(3):
+                g[2 + k], g[5 + k], g[8 + k] = n[k], u[k], v[k]
+                g[20 + k], g[23 + k] = psh[k], W[k]
+                for j in range(3):
+                    g[11 + 3 * k + j] = Rsh[k, j]
+            circ[i, 0], circ[i, 1] = d, r
 
 
 _prepare_par = _njit(parallel=True)(_prepare_kernel)
