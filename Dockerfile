@@ -33,6 +33,12 @@ ENV PATH=/opt/mrobot/bin:$PATH \
     TMPDIR=/tmp \
     NUMBA_CACHE_DIR=/tmp/numba \
     MPLCONFIGDIR=/tmp/matplotlib
+# libgomp1: numba's OpenMP threading layer, which the benchmarks ran on; without it numba
+# falls back to its workqueue layer (a 20 000-target IK about 10 % slower, on 2 cores).
+# Pinned to bookworm's release: a Debian point release that replaces it needs a new pin.
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends libgomp1=12.2.0-14+deb12u1 \
+    && rm -rf /var/lib/apt/lists/*
 RUN groupadd --system --gid 10001 mrobot \
     && useradd --system --uid 10001 --gid 10001 --home-dir /data --no-create-home mrobot \
     && mkdir -p /data \
