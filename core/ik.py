@@ -1380,8 +1380,9 @@ class _ClosedForm:
             return body_src, np.zeros(self.N, bool)
         L = self.chain.limits[:2, :, None]
         val = np.stack([self.beta, self.gamma])
-        out = ~_inside(val, L[:, 0], L[:, 1], tol)
-        low = _lower_side(val, L[:, 0], L[:, 1])
+        # as numbers, not modulo 2 pi: the body angles are returned as they are
+        out = ~((val >= L[:, 0] - tol) & (val <= L[:, 1] + tol))
+        low = val < L[:, 0]
         masks = [m for k in range(2) for m in (out[k] & low[k], out[k] & ~low[k])]
         body_src = list(zip(_limit_sources(self.chain.joint_names[:2]), masks, strict=True))
         return body_src, out[0] | out[1]

@@ -40,7 +40,6 @@ from core.sector_kernel import (
     _ent,
     _forbidden_row,
     _inside,
-    _lower_side,
     _mod2pi,
     _njit,
     _prange,
@@ -142,11 +141,13 @@ def _prepare_kernel(
         psh, p, h, W, n = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3)
         u, v, x, E = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
         for i in range(chunk * PREPARE_CHUNK, min(N, (chunk + 1) * PREPARE_CHUNK)):
-            # body joints outside their limits (lower, upper side) forbid everything
+            # body joints outside their limits (lower, upper side) forbid everything; the
+            # body angles are returned as they are, so their limits hold as numbers (not
+            # modulo 2 pi, as the arm's, whose angles are fitted into them)
             for k in range(blim.shape[0]):
                 val = beta[i] if k == 0 else gamma[i]
-                out = not _inside(val, blim[k, 0], blim[k, 1])
-                low = _lower_side(val, blim[k, 0], blim[k, 1])
+                out = not (val >= blim[k, 0] - LIMIT_TOL and val <= blim[k, 1] + LIMIT_TOL)
+                low = val < blim[k, 0]
                 bflags[i, 2 * k] = out and low
                 bflags[i, 2 * k + 1] = out and not low
             cb, sb = math.cos(beta[i]), math.sin(beta[i])

@@ -818,3 +818,39 @@ def test_the_wrist_bend_folds_into_wrist_pitch_limits_given_a_turn_away(shift):
     assert np.abs(d).max() < 1e-9
     th8 = b.joints[ok, 0, 7]
     assert np.all((th8 >= lim[7, 0] - 1e-9) & (th8 <= lim[7, 1] + 1e-9))
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize(
+    ("trunk", "shoulder", "source"),
+    [
+        (10 * D + 2 * np.pi, -20 * D, "joint:trunk:upper"),  # a full turn above its range
+        (10 * D - 2 * np.pi, -20 * D, "joint:trunk:lower"),
+        (200 * D, -20 * D, "joint:trunk:upper"),  # nearer the lower limit around the circle
+        (10 * D, -20 * D - 2 * np.pi, "joint:shoulder:lower"),
+    ],
+)
+def test_a_fixed_body_angle_outside_its_range_as_a_number_forbids_every_alpha(
+    monkeypatch, compiled, trunk, shoulder, source
+):
+    """A fixed trunk or shoulder angle is returned as given, so its limits hold as numbers:
+    one a full turn away from a feasible angle (the same arm pose) is out of range, and
+    the answer says so, on the compiled and the numpy path alike."""
+    import core.ik as ik
+
+    monkeypatch.setattr(ik, "COMPILED", compiled)
+    chain = mrobot9()
+    q = np.array([0, 0, 30, 40, 50, 60, 70, 80, 90]) * D
+    q[:2] = trunk, shoulder
+    t = Targets.from_poses(fk(chain, q))
+    lim = chain.limits[:2]
+    in_range = wrap(q[:2])
+    if np.all((lim[:, 0] <= in_range) & (in_range <= lim[:, 1])):  # the same pose, in range
+        assert solve(chain, t, trunk=in_range[0], shoulder=in_range[1])[0].status is IKStatus.OK
+    r = solve(chain, t, trunk=trunk, shoulder=shoulder)[0]
+    assert r.status is IKStatus.INFEASIBLE and not r.solutions and not r.alpha_feasible
+    assert r.message.startswith("every alpha is forbidden (forbidden by ")
+    assert source in r.message
+    body = [s for s in r.alpha_forbidden if s.source in ("joint:trunk:upper", "joint:trunk:lower")]
+    body += [s for s in r.alpha_forbidden if s.source.startswith("joint:shoulder:")]
+    assert [(s.source, s.lo, s.hi) for s in body] == [(source, -np.pi, np.pi)]
