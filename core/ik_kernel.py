@@ -547,7 +547,8 @@ def _finish_kernel(
         Rs = np.empty((3, 3))
         Rm = np.empty((3, 3))
         Tm = np.empty((3, 3))
-        Sp, Ep, Wp, tmp = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+        Sp, Ep, Wp = np.empty(3), np.empty(3), np.empty(3)
+        tmp = np.empty(9)  # scratch of sector_kernel._seg_box: 9 numbers
         order = np.empty(S, np.int64)
         Jc = np.empty((S, n))
         epc = np.empty(S)

@@ -212,3 +212,55 @@ def test_retry_order_matches_the_numpy_ordering():
             for i in range(P):
                 assert order[i, : ncand[i]].tolist() == ref[i, : ncand[i]].tolist()
                 assert sorted(order[i].tolist()) == list(range(K))
+
+
+_AS_PYTHON = """
+import numpy as np
+from api_schemas.ik_json import ik_results_json
+from core.fk import fk
+from core.ik import solve_batch_rows
+from core.ik_types import Targets
+from core.obstacles import Box, Capsule, Sphere
+from core.presets import mrobot7, mrobot9
+
+rng = np.random.default_rng(7)
+obstacles = [
+    Sphere(np.array([0.3, 0.3, 0.3]), 0.1, id="s"),
+    Box(np.array([0.35, 0.1, 0.4]), np.array([0.1, 0.2, 0.1]), id="b"),
+    Box(np.array([2.0, 2.0, 2.0]), np.array([0.1, 0.1, 0.1]), id="far"),
+    Capsule(np.array([0.2, 0.4, 0.0]), np.array([0.2, 0.4, 0.6]), 0.05, id="c"),
+]
+for chain in (mrobot9(), mrobot7()):
+    lo, hi = chain.limits[:, 0], chain.limits[:, 1]
+    q = rng.uniform(lo, hi, (3, chain.dof))
+    T = fk(chain, q)
+    T[2, :3, 3] *= 3.0  # out of reach
+    t = Targets.from_poses(T)
+    for kw in ({}, {"obstacles": obstacles}, {"obstacles": obstacles, "branches": "all"},
+               {"seed": q[0], "max_joint_step": 0.5, "obstacles": obstacles[1:3]}):
+        ik_results_json(solve_batch_rows(chain, t, **kw))
+print("ok")
+"""
+
+
+def test_the_compiled_ik_passes_index_within_their_arrays_when_run_as_python():
+    """numba checks no bounds: the compiled IK passes and the JSON writer, run as plain
+    Python (NUMBA_DISABLE_JIT=1, where an index past an array raises), on every obstacle
+    kind, both branch settings and a seed. (The second pass once handed the box distance
+    a 3-number scratch array where it needs 9: compiled, it wrote past the array.)"""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = {**os.environ, "NUMBA_DISABLE_JIT": "1"}
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run(
+        [sys.executable, "-c", _AS_PYTHON],
+        env=env,
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-3000:]
