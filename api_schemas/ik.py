@@ -105,8 +105,8 @@ class IKOptions(WireModel):
     trunk: PerTarget | None = Field(
         default=None,
         description="trunk rotation theta1 [rad]: one number for all targets or one per "
-        "target, returned as given (outside the joint's limits, as a number: the target is "
-        "infeasible, forbidden by joint:trunk:lower|upper); omitted: atan2(W_y, W_x) of "
+        "target, returned as given (outside the joint's limits, as a number: every alpha "
+        "is forbidden by joint:trunk:lower|upper); omitted: atan2(W_y, W_x) of "
         "the target wrist centre (shoulder line orthogonal to the target), clipped to the "
         "limits, or the nearest trunk angle from which the wrist is in reach; the angle used "
         "is reported per result",
