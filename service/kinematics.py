@@ -143,19 +143,33 @@ def run_ik(plan: IKPlan) -> dict[str, Any]:
     Closed-form results come as one ``orjson.Fragment`` (the encoded array), which
     :func:`service.responses.dump_json` writes as is."""
     call = plan.call
+    chain = call.chain
     wire: orjson.Fragment | list[dict[str, Any]]
+    prov: orjson.Fragment | dict[str, Any]
     if plan.closed_form:
-        batch = core_ik.solve_batch_rows(call.chain, call.targets, **call.kwargs)
+        batch = core_ik.solve_batch_rows(chain, call.targets, **call.kwargs)
         wire = orjson.Fragment(ik_results_json(batch))
-        solver = batch.solver
+        prov = _closed_form_provenance(chain, plan.catalog, batch.solver)
     else:
-        results = core_ik.solve(call.chain, call.targets, **call.kwargs, rng=call.rng())
+        results = core_ik.solve(chain, call.targets, **call.kwargs, rng=call.rng())
         wire = ik_results(results)
         solver = "+".join(sorted({r.solver for r in results})) or "numerical"
-    return {
-        "results": wire,
-        "provenance": _provenance(call.chain, plan.catalog, solver, core_ik.tolerances(call.chain)),
-    }
+        prov = _provenance(chain, plan.catalog, solver, core_ik.tolerances(chain))
+    return {"results": wire, "provenance": prov}
+
+
+def _closed_form_provenance(chain: Chain, catalog: RobotCatalog, solver: str) -> orjson.Fragment:
+    """The provenance of a closed-form IK answer, encoded once per chain and solver (it
+    holds nothing else: the version, the chain's hash and tolerances, the solver)."""
+    key = (catalog.content_hash(chain), solver)
+    got = chain.memo.get("ik_provenance")
+    if isinstance(got, tuple) and got[0] == key:
+        cached: orjson.Fragment = got[1]
+        return cached
+    block = _provenance(chain, catalog, solver, core_ik.tolerances(chain))
+    fragment = orjson.Fragment(orjson.dumps(block))
+    chain.memo["ik_provenance"] = (key, fragment)
+    return fragment
 
 
 def inverse_kinematics(
