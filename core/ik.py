@@ -296,7 +296,8 @@ class KernelRows:
     :meth:`batch` gives views of ``out``: copy before changing one in place.
 
     Attributes:
-        out: the second pass's outputs by name (:data:`core.ik_kernel.FINISH_OUTPUTS`):
+        out: the compiled passes' outputs by name (a :class:`core.ik_kernel.KernelOutputs`
+            of :data:`core.ik_kernel.PACKED_OUTPUTS`, packed in four buffers):
             ``joints (N, S, n)``, ``alpha, ep, er (N, S)``, ``branch (N, S, 3)``, the
             solutions' arcs ``sol_lo, sol_hi (N, S, R)`` with ``sol_cnt (N, S)``, their
             union ``ulo, uhi (N, U)`` with ``ucnt (N,)`` and the joint-limit forbidden arcs
@@ -1231,7 +1232,8 @@ def _retry_body(
             break
         k = order[rows, rank]
         idx = pending[rows]
-        # only the ok rows of a rank's run are kept, but for the nearest grid point's
+        # of a rank's run only the ok rows are kept (no messages needed), but of the
+        # nearest grid point's (rank 0) the others may be kept too (see below)
         cf = _ClosedForm(chain, g, targets.rows(idx), B[rows, k], G[rows, k], opts.rows(idx))
         sub = cf.run(explain=rank == 0)
         if rank == 0:
