@@ -140,8 +140,8 @@ def plan_ik(
 def run_ik(plan: IKPlan) -> dict[str, Any]:
     """Solve a planned IK request: one result per target, and the provenance.
 
-    Closed-form results come as one ``orjson.Fragment`` (the encoded array), which
-    :func:`service.responses.dump_json` writes as is."""
+    Closed-form results and their provenance come as ``orjson.Fragment`` (encoded JSON),
+    which :func:`service.responses.dump_json` writes as is."""
     call = plan.call
     chain = call.chain
     wire: orjson.Fragment | list[dict[str, Any]]
