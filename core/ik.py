@@ -306,8 +306,6 @@ class KernelRows:
         message, trunk, shoulder: as in :class:`IKBatch`.
         body_sources: the body joints' limit sources (none for a 7-DoF arm).
         joint_sources: the 14 arm-joint limit sources.
-        body_on: ``(N, len(body_sources))`` where a body-joint limit forbids the whole
-            circle, or None where it forbids nothing.
         obstacle: ``(source, arcs)`` per obstacle, in request order.
         solver: ``"closed_form"``.
     """
@@ -318,12 +316,17 @@ class KernelRows:
     shoulder: Array
     body_sources: list[str]
     joint_sources: list[str]
-    body_on: NDArray[np.bool_] | None
     obstacle: list[tuple[str, ArcSet]]
     solver: str = "closed_form"
 
     def __len__(self) -> int:
         return self.out.N
+
+    @property
+    def body_on(self) -> NDArray[np.bool_] | None:
+        """``(N, len(body_sources))`` where a body-joint limit forbids the whole circle, or
+        None where it forbids nothing (:meth:`core.ik_kernel.KernelOutputs.body_on`)."""
+        return self.out.body_on()
 
     def batch(self) -> IKBatch:
         """The same rows as an :class:`IKBatch` (the sources that forbid nothing left out)."""
@@ -334,8 +337,9 @@ class KernelRows:
         umax = max(1, int(np.maximum.reduce(ucnt))) if N else 1
         feas = ArcSet(out["ulo"][:, :umax], out["uhi"][:, :umax], ucnt)
         forbidden: list[tuple[str, ArcSet]] = []
-        if self.body_on is not None:
-            for name, m in zip(self.body_sources, self.body_on.T, strict=True):
+        body_on = self.body_on
+        if body_on is not None:
+            for name, m in zip(self.body_sources, body_on.T, strict=True):
                 if np.any(m):
                     forbidden.append((name, _whole_circle(m)))
         # per source first: one integer index per used source, not three slices
@@ -1479,7 +1483,7 @@ class _ClosedForm:
                 **kw,
             )
         # the arrays by name only where needed: a batch of ok rows leaves them packed
-        body_on = out["bflags"] & out["reach"][:, None] if out.n_body_bad else None
+        body_on = out.body_on()
         obstacle = (
             [(f"obstacle:{ob.id}", arcs) for ob, arcs in self._obstacle_arcs(out["reach"])]
             if o.obstacles
@@ -1501,7 +1505,6 @@ class _ClosedForm:
             self.gamma if g.body else np.full(N, np.nan),
             body_src,
             const["joint_sources"],
-            body_on,
             obstacle,
         )
 

@@ -909,6 +909,15 @@ class KernelOutputs(Mapping[str, NDArray[Any]]):
     def __getitem__(self, name: str) -> NDArray[Any]:
         return self.views()[_PACKED_INDEX[name]]
 
+    def body_on(self) -> NDArray[np.bool_] | None:
+        """``(N, nb)`` where a body-joint limit forbids the whole circle (its flag, the
+        target in reach), or None where none does (the compiled JSON writer reads the
+        same from the buffers)."""
+        if not self.n_body_bad:
+            return None
+        on: NDArray[np.bool_] = self["bflags"] & self["reach"][:, None]
+        return on
+
     def __iter__(self) -> Iterator[str]:
         return iter(PACKED_OUTPUTS)
 
