@@ -264,3 +264,32 @@ def test_the_compiled_ik_passes_index_within_their_arrays_when_run_as_python():
         timeout=600,
     )
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-3000:]
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="the packed outputs are numba's")
+@pytest.mark.parametrize("dims", [(0, 1, 14, 9, 4), (1, 1, 14, 9, 4), (5, 8, 20, 7, 0)])
+def test_the_packed_output_views_tile_their_buffers(dims):
+    """:func:`core.ik_kernel._unpack` and :func:`_packed_sizes` state one layout twice:
+    the views of each buffer lie end to end and cover it exactly."""
+    bufs = ik_kernel._packed(*dims)
+    views = ik_kernel.KernelOutputs(bufs, dims, 0, 0).views()
+    assert len(views) == len(ik_kernel.PACKED_OUTPUTS)
+
+    def start(a):
+        return a.__array_interface__["data"][0]
+
+    owners = []
+    for b in bufs:
+        mine = sorted(
+            (start(v), v.nbytes)
+            for v in views
+            if v.dtype == b.dtype and (b.nbytes and start(b) <= start(v) <= start(b) + b.nbytes)
+        )
+        owners.append(len(mine))
+        end = start(b)
+        for at, size in mine:
+            assert at == end or size == 0
+            end = max(end, at + size)
+        assert end == start(b) + b.nbytes
+    if dims[0]:
+        assert sum(owners) == len(views)
