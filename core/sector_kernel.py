@@ -865,6 +865,38 @@ def _illinois(
     return 0.5 * (lo + hi) if hi - lo < tol else x
 
 
+@_njit()
+def _far_from_arm(
+    kind: int,
+    d: Any,
+    geo: Any,
+    ru: float,
+    re: float,
+    rf: float,
+    margin: float,
+    S: Any,
+    E: Any,
+    W: Any,
+    tmp: Any,
+) -> bool:
+    """Whether obstacle ``(kind, d)`` is clear of the moving arm (:func:`_clear`) at every
+    alpha of the circle ``geo``, by a bound: every moving point is within Lu of S or within
+    |W - E| of W, so an obstacle farther than that from both, plus the radii, never touches
+    it (a sphere by its centre, a capsule by its segment, a box by its bounding sphere)."""
+    _clear_at(kind, d, geo, 0.0, ru, re, rf, margin, S, E, W, tmp)
+    lu = math.sqrt(geo[0] ** 2 + geo[1] ** 2)  # |E' - S'| = Lu for every alpha
+    lf = math.sqrt((E[0] - W[0]) ** 2 + (E[1] - W[1]) ** 2 + (E[2] - W[2]) ** 2)
+    if kind == 1:
+        ds = _pt_seg(S, d[0:3], d[3:6])
+        dw = _pt_seg(W, d[0:3], d[3:6])
+        rad = d[6]
+    else:
+        ds = math.sqrt((d[0] - S[0]) ** 2 + (d[1] - S[1]) ** 2 + (d[2] - S[2]) ** 2)
+        dw = math.sqrt((d[0] - W[0]) ** 2 + (d[1] - W[1]) ** 2 + (d[2] - W[2]) ** 2)
+        rad = d[3] if kind == 0 else math.sqrt(d[3] ** 2 + d[4] ** 2 + d[5] ** 2)
+    return min(ds - lu, dw - lf) - max(ru, re, rf) - rad - margin > 0
+
+
 def _obstacle_rows(
     kinds: Any,
     data: Any,
@@ -897,21 +929,12 @@ def _obstacle_rows(
         st_c1 = np.empty(4096)
         found = np.empty(MAX_OBSTACLE_ROOTS * 4)
         lip = geo[i, 1] * (1.0 + 1e-9) + 1e-15
-        lu = math.sqrt(geo[i, 0] ** 2 + geo[i, 1] ** 2)  # |E' - S'| = Lu for every alpha
         for o in range(n_obs):
             kind, d = kinds[i, o], data[i, o]
             if kind < 0:
                 continue
-            if kind == 0:
-                # every moving point is within Lu of S or within |W - E| of W: a sphere
-                # farther than that (plus the radii) is clear for every alpha
-                _clear_at(kind, d, geo[i], 0.0, ru, re, rf, margin, S, E, W, tmp)
-                lf = math.sqrt((E[0] - W[0]) ** 2 + (E[1] - W[1]) ** 2 + (E[2] - W[2]) ** 2)
-                ds = math.sqrt((d[0] - S[0]) ** 2 + (d[1] - S[1]) ** 2 + (d[2] - S[2]) ** 2)
-                dw = math.sqrt((d[0] - W[0]) ** 2 + (d[1] - W[1]) ** 2 + (d[2] - W[2]) ** 2)
-                rmax = max(ru, re, rf)
-                if min(ds - lu, dw - lf) - rmax - d[3] - margin > 0:
-                    continue
+            if _far_from_arm(kind, d, geo[i], ru, re, rf, margin, S, E, W, tmp):
+                continue
             for k in range(grid + 1):
                 vals[k] = _clear_at(
                     kind, d, geo[i], -math.pi + k * h0, ru, re, rf, margin, S, E, W, tmp

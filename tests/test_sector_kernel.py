@@ -293,3 +293,48 @@ def test_the_packed_output_views_tile_their_buffers(dims):
         assert end == start(b) + b.nbytes
     if dims[0]:
         assert sum(owners) == len(views)
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="numba is not installed: only the numpy path exists")
+def test_an_obstacle_the_bound_skips_is_clear_of_the_arm_at_every_alpha():
+    """The pre-check that spares an obstacle's root search (``_far_from_arm``) holds: each
+    sphere, capsule and box it calls far is clear at 4096 alphas of the circle, and it
+    calls far some of every kind (and not the others)."""
+    from core.arm import arm_geometry, geometry_vector
+    from core.sector_kernel import _clear_at, _far_from_arm, pack_obstacles
+
+    chain = mrobot9()
+    g = arm_geometry(chain)
+    rng = np.random.default_rng(11)
+    q = rng.uniform(chain.limits[:, 0], chain.limits[:, 1], (40, 9))
+    t = Targets.from_poses(fk(chain, q))
+    z = np.zeros(40)
+    geo = ik_kernel.prepare(
+        geometry_vector(g), t.position, t.rotation, t.five_d, t.hand, q[:, 0], q[:, 1],
+        z, z, chain.limits[:2],
+    )[2]  # fmt: skip
+    radii = (0.04, 0.05, 0.035)
+    obstacles = []
+    for k in range(60):
+        c = rng.uniform(-0.9, 0.9, 3)
+        if k % 3 == 0:
+            obstacles.append(Sphere(c, rng.uniform(0.02, 0.2)))
+        elif k % 3 == 1:
+            obstacles.append(Capsule(c, c + rng.uniform(-0.4, 0.4, 3), rng.uniform(0.02, 0.1)))
+        else:
+            R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+            obstacles.append(Box(c, rng.uniform(0.05, 0.4, 3), R * np.sign(np.linalg.det(R))))
+    kinds, data = pack_obstacles(obstacles)
+    S, E, W, tmp = np.empty(3), np.empty(3), np.empty(3), np.empty(9)
+    alphas = np.linspace(-np.pi, np.pi, 4096)
+    far = {0: 0, 1: 0, 2: 0}
+    near = {0: 0, 1: 0, 2: 0}
+    for i in range(geo.shape[0]):
+        for kind, d in zip(kinds, data, strict=True):
+            if _far_from_arm(kind, d, geo[i], *radii, 0.01, S, E, W, tmp):
+                far[kind] += 1
+                clear = [_clear_at(kind, d, geo[i], a, *radii, 0.01, S, E, W, tmp) for a in alphas]
+                assert min(clear) > 0
+            else:
+                near[kind] += 1
+    assert min(far.values()) > 20 and min(near.values()) > 20, (far, near)
