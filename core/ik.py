@@ -177,6 +177,14 @@ class ArcSet:
         """Rows ``idx`` (first axis)."""
         return ArcSet(self.lo[idx], self.hi[idx], self.count[idx])
 
+    def trimmed(self) -> ArcSet:
+        """The same arcs in views cut to the most arcs of any row (at least one): the
+        compiled passes size their arrays for the most a row could hold."""
+        w = max(1, int(self.count.max(initial=0)))
+        if self.lo.shape[-1] <= w:
+            return self
+        return ArcSet(self.lo[..., :w], self.hi[..., :w], self.count)
+
     def row(self, *idx: int) -> tuple[tuple[float, float], ...]:
         """The arcs of one row as ``((lo, hi), ...)``."""
         c = int(self.count[idx])
@@ -253,7 +261,7 @@ class IKBatch:
         return [self.result(i) for i in range(len(self))]
 
     def take(self, idx: NDArray[np.intp]) -> IKBatch:
-        """The rows ``idx`` as a new batch."""
+        """The rows ``idx`` as a new batch (arc arrays as wide as this batch's rows need)."""
         return IKBatch(
             self.status[idx],
             [self.message[i] for i in idx.tolist()],
@@ -265,9 +273,9 @@ class IKBatch:
             self.position_error[idx],
             self.orientation_error[idx],
             self.count[idx],
-            self.solution_feasible.take(idx),
-            self.feasible.take(idx),
-            [(src, a.take(idx)) for src, a in self.forbidden],
+            self.solution_feasible.trimmed().take(idx),
+            self.feasible.trimmed().take(idx),
+            [(src, a.trimmed().take(idx)) for src, a in self.forbidden],
             self.solver,
         )
 
@@ -369,15 +377,16 @@ class KernelRows:
 def _concat(batches: Sequence[IKBatch]) -> IKBatch:
     """The rows of ``batches`` one after the other (solution and arc axes padded)."""
     S = max(b.joints.shape[1] for b in batches)
-    R = max([1] + [b.feasible.lo.shape[-1] for b in batches])
-    RS = max([1] + [b.solution_feasible.lo.shape[-1] for b in batches])
-    RF = max([1] + [a.lo.shape[-1] for b in batches for _, a in b.forbidden])
 
     def cat(get: Any, fill: float) -> NDArray[Any]:
         arrs = [get(b) for b in batches]
         return np.concatenate([_pad_axis(a, S, 1, fill) for a in arrs])
 
-    def arcs(sets: list[ArcSet], size: int, sol: bool) -> ArcSet:
+    def arcs(sets: list[ArcSet], sol: bool) -> ArcSet:
+        # each arc set as wide as its rows need (a source's widths, not the widest
+        # source's: 64 obstacles make the compiled passes' arrays 100 and more wide)
+        sets = [a.trimmed() for a in sets]
+        size = max(a.lo.shape[-1] for a in sets)
         lo = [_pad_last(a.lo, size, np.nan) for a in sets]
         hi = [_pad_last(a.hi, size, np.nan) for a in sets]
         cnt = [a.count for a in sets]
@@ -395,7 +404,7 @@ def _concat(batches: Sequence[IKBatch]) -> IKBatch:
             a = dict(b.forbidden).get(k)
             n = len(b)
             sets.append(a if a is not None else _no_arcs(n, 1))
-        forbidden.append((k, arcs(sets, RF, False)))
+        forbidden.append((k, arcs(sets, False)))
     return IKBatch(
         np.concatenate([b.status for b in batches]),
         [m for b in batches for m in b.message],
@@ -407,8 +416,8 @@ def _concat(batches: Sequence[IKBatch]) -> IKBatch:
         cat(lambda b: b.position_error, np.nan),
         cat(lambda b: b.orientation_error, np.nan),
         np.concatenate([b.count for b in batches]),
-        arcs([b.solution_feasible for b in batches], RS, True),
-        arcs([b.feasible for b in batches], R, False),
+        arcs([b.solution_feasible for b in batches], True),
+        arcs([b.feasible for b in batches], False),
         forbidden,
         batches[0].solver,
     )
@@ -430,11 +439,16 @@ def _pad_last(a: Array, size: int, fill: float) -> Array:
 
 
 def _put_arcs(dst: ArcSet, idx: NDArray[np.intp], src: ArcSet, in_place: bool = False) -> ArcSet:
-    R = max(dst.lo.shape[-1], src.lo.shape[-1])
-    if in_place and dst.lo.shape[-1] == R:
+    src = src.trimmed()
+    if in_place and dst.lo.shape[-1] >= src.lo.shape[-1]:
+        R = dst.lo.shape[-1]
         lo, hi, cnt = dst.lo, dst.hi, dst.count
     else:
-        lo, hi = _pad_last(dst.lo, R, np.nan).copy(), _pad_last(dst.hi, R, np.nan).copy()
+        dst = dst.trimmed()
+        R = max(dst.lo.shape[-1], src.lo.shape[-1])
+        lo, hi = _pad_last(dst.lo, R, np.nan), _pad_last(dst.hi, R, np.nan)
+        lo = lo.copy() if lo is dst.lo else lo  # a padded array is a new one already
+        hi = hi.copy() if hi is dst.hi else hi
         cnt = dst.count.copy()
     lo[idx] = _pad_last(src.lo, R, np.nan)
     hi[idx] = _pad_last(src.hi, R, np.nan)
@@ -471,15 +485,12 @@ def _replace(b: IKBatch, idx: NDArray[np.intp], p: IKBatch, in_place: bool = Fal
         in_place,
     )
     forb = dict(b.forbidden)
-    R = max(
-        [1] + [a.lo.shape[-1] for _, a in b.forbidden] + [a.lo.shape[-1] for _, a in p.forbidden]
-    )
     keys = list(forb) + [k for k, _ in p.forbidden if k not in forb]
     new_forb = []
     pf = dict(p.forbidden)
     for k in keys:
-        base = forb[k] if k in forb else _no_arcs(len(b), R)
-        part = pf[k] if k in pf else _no_arcs(idx.size, R)
+        base = forb[k] if k in forb else _no_arcs(len(b), 1)
+        part = pf[k] if k in pf else _no_arcs(idx.size, 1)
         new_forb.append((k, _put_arcs(base, idx, part, in_place)))
     return IKBatch(
         status,
@@ -818,6 +829,31 @@ def solve_batch_rows(
             f"robot '{chain.name}' has no trunk or shoulder joint; omit trunk/shoulder",
             field="trunk" if tr is not None else "shoulder",
         )
+    if obstacles and N > OBSTACLE_CHUNK_ROWS:
+        # every row's answer is its own: solved in chunks, the arrays sized by the obstacle
+        # roots (the roots (N, obstacles, 32), each row's arcs room for all of them) stay
+        # bounded, whatever the batch
+        parts = []
+        for a in range(0, N, OBSTACLE_CHUNK_ROWS):
+            sl = slice(a, min(N, a + OBSTACLE_CHUNK_ROWS))
+            got = solve_batch_rows(
+                chain,
+                targets.rows(np.arange(sl.start, sl.stop)),
+                trunk=None if tr is None else tr[sl],
+                shoulder=None if sh is None else sh[sl],
+                alpha=None if al is None else al[sl],
+                alpha_policy=alpha_policy,
+                preferred_alpha=preferred_alpha,
+                seed=None if seeds is None else seeds[sl],
+                max_joint_step=max_joint_step,
+                obstacles=obstacles,
+                branches=branches,
+                wrist_bend=wrist_bend,
+                rows=False,
+            )
+            assert isinstance(got, IKBatch)
+            parts.append(got)
+        return _canonical_sources(chain, obstacles, _concat(parts))
     opts = _Options(
         al,
         alpha_policy,
@@ -1007,6 +1043,10 @@ class _Options:
             None if self.row_obstacles is None else tuple(self.row_obstacles[i] for i in idx),
         )
 
+
+OBSTACLE_CHUNK_ROWS = 2048
+"""Batches with obstacles are solved this many targets at a time (see
+:func:`solve_batch_rows`), so that the memory of a batch with many obstacles stays bounded."""
 
 BODY_RETRIES = 40
 """How many other (trunk, shoulder) grid points a failed target is tried with at most."""

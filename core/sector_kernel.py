@@ -1063,7 +1063,7 @@ def _roots_of(
     roots, start = run_kernel(
         _obstacles_par,
         _obstacles_ser,
-        N >= PARALLEL_MIN_ROWS,
+        N * kinds.shape[1] >= PARALLEL_MIN_ROWS,  # a root search per row and obstacle
         kinds,
         data,
         np.ascontiguousarray(geo),

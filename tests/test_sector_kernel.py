@@ -338,3 +338,31 @@ def test_an_obstacle_the_bound_skips_is_clear_of_the_arm_at_every_alpha():
             else:
                 near[kind] += 1
     assert min(far.values()) > 20 and min(near.values()) > 20, (far, near)
+
+
+@pytest.mark.parametrize("options", [{}, {"branches": "all", "trunk": 0.2}, {"seed": "q"}])
+def test_a_batch_with_obstacles_solved_in_chunks_answers_as_one(options, monkeypatch):
+    """Batches with obstacles are solved OBSTACLE_CHUNK_ROWS targets at a time (memory):
+    the bytes of the answer are those of one pass, body retries and sources included."""
+    from api_schemas.ik_json import ik_results_json
+
+    chain = mrobot9()
+    rng = np.random.default_rng(3)
+    q = rng.uniform(chain.limits[:, 0], chain.limits[:, 1], (300, 9))
+    T = fk(chain, q)
+    T[::7, :3, 3] *= 1.5  # some out of reach
+    F = link_frames(chain, q[:3])
+    obstacles = [
+        Sphere(F[0, 5, :3, 3], 0.08, "s"),
+        Capsule(F[1, 5, :3, 3], F[1, 7, :3, 3], 0.04, "c"),
+        Box(F[2, 6, :3, 3], [0.1, 0.2, 0.1], np.eye(3), "b"),
+        Box([2.0, 2.0, 2.0], [0.1, 0.1, 0.1], np.eye(3), "far"),
+    ]
+    kw = {k: (q + 0.05 if v == "q" else v) for k, v in options.items()}
+    t = Targets.from_poses(T)
+    whole = ik.solve_batch(chain, t, obstacles=obstacles, **kw)  # type: ignore[arg-type]
+    monkeypatch.setattr(ik, "OBSTACLE_CHUNK_ROWS", 64)
+    chunks = ik.solve_batch(chain, t, obstacles=obstacles, **kw)  # type: ignore[arg-type]
+    assert ik_results_json(chunks) == ik_results_json(whole)
+    assert 50 < (whole.status == 0).sum() < 300 and (whole.status == 1).any()
+    assert len({k for k, _ in whole.forbidden if k.startswith("obstacle:")}) >= 3
