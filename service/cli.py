@@ -139,6 +139,7 @@ def _compute(args: argparse.Namespace) -> int:
                     catalog=catalog,
                     max_targets=settings.max_targets,
                     max_numerical=settings.max_numerical_targets,
+                    max_obstacle_pairs=settings.max_obstacle_pairs,
                 )
     except (SchemaError, BodyDecodeError, MRobotError) as exc:
         payload = error_payload(exc)

@@ -92,6 +92,7 @@ def _answer(state: Any, scope: Scope, path: str, body: bytes) -> bytes | None:
             catalog=state.catalog,
             max_targets=limit,
             max_numerical=state.settings.max_numerical_targets,
+            max_obstacle_pairs=state.settings.max_obstacle_pairs,
         )
     except Exception:  # the route gives the error its status and message
         return None

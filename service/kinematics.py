@@ -24,7 +24,7 @@ from core.chain import Chain
 from core.kernels import fk_poses
 from service.catalog import RobotCatalog
 from service.errors import BodyDecodeError
-from service.settings import DEFAULT_MAX_NUMERICAL_TARGETS
+from service.settings import DEFAULT_MAX_NUMERICAL_TARGETS, DEFAULT_MAX_OBSTACLE_PAIRS
 
 __all__ = [
     "FK_SOLVER",
@@ -123,10 +123,17 @@ def plan_ik(
     catalog: RobotCatalog,
     max_targets: int,
     max_numerical: int = DEFAULT_MAX_NUMERICAL_TARGETS,
+    max_obstacle_pairs: int = DEFAULT_MAX_OBSTACLE_PAIRS,
 ) -> IKPlan:
     """Decode and validate an IK body, resolve its robot and options; a robot that only
-    numerical IK solves takes at most ``max_numerical`` targets (:class:`LimitError`)."""
+    numerical IK solves takes at most ``max_numerical`` targets, and targets x obstacles
+    are at most ``max_obstacle_pairs`` (:class:`LimitError`)."""
     query = parse_ik_request(decode_json(body), max_targets=max_targets)
+    pairs = len(query.targets) * len(query.options.obstacles)
+    if pairs > max_obstacle_pairs:
+        raise LimitError(
+            "targets x obstacles", pairs, max_obstacle_pairs, setting="MROBOT_MAX_OBSTACLE_PAIRS"
+        )
     chain = resolve_robot(query.options.robot, catalog.get)
     call = ik_call(query, chain)
     closed_form = arm_geometry(call.chain) is not None
@@ -178,7 +185,14 @@ def inverse_kinematics(
     catalog: RobotCatalog,
     max_targets: int,
     max_numerical: int = DEFAULT_MAX_NUMERICAL_TARGETS,
+    max_obstacle_pairs: int = DEFAULT_MAX_OBSTACLE_PAIRS,
 ) -> dict[str, Any]:
     """``POST /v1/ik``: one result per target with status, solutions and alpha intervals."""
-    plan = plan_ik(body, catalog=catalog, max_targets=max_targets, max_numerical=max_numerical)
+    plan = plan_ik(
+        body,
+        catalog=catalog,
+        max_targets=max_targets,
+        max_numerical=max_numerical,
+        max_obstacle_pairs=max_obstacle_pairs,
+    )
     return run_ik(plan)

@@ -21,6 +21,7 @@ def _cpu_count() -> int:
 
 
 DEFAULT_MAX_NUMERICAL_TARGETS = 1000
+DEFAULT_MAX_OBSTACLE_PAIRS = 500_000
 """The default of ``MROBOT_MAX_NUMERICAL_TARGETS``."""
 
 
@@ -45,6 +46,12 @@ class Settings(BaseSettings):
         ge=1,
         description="most IK targets per request for robots solved by numerical IK "
         "(up to about 0.3 s of CPU each when out of reach; 413 above)",
+    )
+    max_obstacle_pairs: int = Field(
+        default=DEFAULT_MAX_OBSTACLE_PAIRS,
+        ge=1,
+        description="most IK targets x obstacles per request (each target searches the "
+        "circle for every obstacle, at each body angle it tries; 413 above)",
     )
     max_body_bytes: int = Field(
         default=16 * 1024 * 1024, ge=1024, description="largest request body [bytes]"
@@ -122,6 +129,8 @@ environment (pydantic-settings, prefix MROBOT_):
   MROBOT_MAX_TARGETS     most IK targets / FK joint rows per request (default 50000; 413 above)
   MROBOT_MAX_NUMERICAL_TARGETS  most IK targets per request for a robot solved by numerical
                          IK (default 1000; 413 above)
+  MROBOT_MAX_OBSTACLE_PAIRS  most IK targets x obstacles per request (default 500000;
+                         413 above)
   MROBOT_MAX_BODY_BYTES  largest request body in bytes (default 16777216; 413 above)
   MROBOT_LOG_LEVEL       critical|error|warning|info|debug|trace (default info)
   MROBOT_WORKERS         uvicorn worker processes (default 1; --workers overrides)

@@ -85,6 +85,23 @@ def test_numerical_ik_targets_have_their_own_limit(make_client: ClientFactory):
     assert c.post("/v1/ik", json={"targets": [t] * 3}).status_code == 200
 
 
+def test_targets_times_obstacles_have_a_limit(make_client: ClientFactory):
+    """Targets x obstacles over MROBOT_MAX_OBSTACLE_PAIRS is a 413 naming the limit, on the
+    fast path's small bodies and the routes' large ones; at the limit it is answered."""
+    c = make_client(max_obstacle_pairs=12)
+    t = pose_targets(preset("mrobot9"), reachable_q(n=1))[0]
+    obs = [{"type": "sphere", "center": [2.0, 2.0, float(k)], "radius": 0.1} for k in range(4)]
+    for n, ok in ((3, True), (4, False), (400, False)):
+        r = c.post("/v1/ik", json={"targets": [t] * n, "obstacles": obs})
+        assert r.status_code == (200 if ok else 413), r.text
+        if not ok:
+            detail = r.json()["detail"]
+            assert str(4 * n) in detail and "12" in detail, detail
+            assert "MROBOT_MAX_OBSTACLE_PAIRS" in detail
+    assert c.post("/v1/ik", json={"targets": [t] * 400}).status_code == 200
+    assert c.get("/healthz").status_code == 200
+
+
 def test_bad_content_length_is_400(make_client: ClientFactory):
     """A non-numeric Content-Length is a 400."""
     c = make_client()

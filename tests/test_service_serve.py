@@ -91,18 +91,13 @@ def test_real_server_answers(server):
 
 
 def test_serve_help_documents_env():
-    """`mrobot serve --help` lists the MROBOT_* settings."""
+    """`mrobot serve --help` lists every MROBOT_* setting."""
+    from service.settings import Settings
+
     script = shutil.which("mrobot", path=str(Path(sys.executable).parent))
     cmd = [script] if script else [sys.executable, "-m", "service.cli"]
     out = subprocess.run([*cmd, "serve", "--help"], capture_output=True, text=True, check=True)
-    for var in (
-        "MROBOT_DATA_DIR",
-        "MROBOT_QUEUE_URL",
-        "MROBOT_API_TOKEN",
-        "MROBOT_MAX_TARGETS",
-        "MROBOT_MAX_BODY_BYTES",
-        "MROBOT_LOG_LEVEL",
-        "MROBOT_WORKERS",
-    ):
-        assert var in out.stdout
+    assert len(Settings.model_fields) > 10
+    for name in Settings.model_fields:
+        assert f"MROBOT_{name.upper()}" in out.stdout, name
     assert "--no-worker" in out.stdout

@@ -10,6 +10,7 @@ from service.catalog import RobotCatalog
 from service.kinematics import IKPlan, collector_paused, inverse_kinematics, run_ik
 from service.openapi import COMMON_ERRORS, json_request_body
 from service.responses import JSONBytesResponse
+from service.settings import Settings
 
 __all__ = ["router"]
 
@@ -36,9 +37,7 @@ async def post_ik(request: Request) -> JSONBytesResponse:
     body = await request.body()
     state = request.app.state
     settings = state.settings
-    return await run_in_threadpool(
-        _solve, body, state.catalog, settings.max_targets, settings.max_numerical_targets
-    )
+    return await run_in_threadpool(_solve, body, state.catalog, settings)
 
 
 def _run(plan: IKPlan) -> JSONBytesResponse:
@@ -46,11 +45,13 @@ def _run(plan: IKPlan) -> JSONBytesResponse:
         return JSONBytesResponse(run_ik(plan))
 
 
-def _solve(
-    body: bytes, catalog: RobotCatalog, max_targets: int, max_numerical: int
-) -> JSONBytesResponse:
+def _solve(body: bytes, catalog: RobotCatalog, settings: Settings) -> JSONBytesResponse:
     with collector_paused():
         out = inverse_kinematics(
-            body, catalog=catalog, max_targets=max_targets, max_numerical=max_numerical
+            body,
+            catalog=catalog,
+            max_targets=settings.max_targets,
+            max_numerical=settings.max_numerical_targets,
+            max_obstacle_pairs=settings.max_obstacle_pairs,
         )
         return JSONBytesResponse(out)
