@@ -154,6 +154,16 @@ def _gather_fill(
         vals[t], vals[t + 1] = trunk[i], shoulder[i]
 
 
+def _copy_arcs(lo: Any, hi: Any, src_lo: Any, src_hi: Any, w: int) -> None:
+    """``lo[:, :w], hi[:, :w] = src_lo[:, :w], src_hi[:, :w]``: a compiled loop, where
+    numpy spends about 30 ns on each row of a strided view (a source of the compiled IK
+    passes is every 14th row of their output, two numbers wide)."""
+    for i in range(lo.shape[0]):
+        for r in range(w):
+            lo[i, r] = src_lo[i, r]
+            hi[i, r] = src_hi[i, r]
+
+
 def _token_ends(text: Any, ends: Any) -> None:
     """End offsets of the numbers of orjson's ``[a,b,...]`` (the start of number t is
     ``ends[t - 1] + 1``, with ``ends[-1]`` the opening bracket)."""
@@ -407,6 +417,7 @@ if _numba is not None:
     _arcs = _jit(_arcs)
     _row = _jit(_row)
     _token_ends = _jit(_token_ends)
+    _copy_arcs = _jit(_copy_arcs)
     _gather_count_k = _jit_par(_gather_count)
     _gather_fill_k = _jit_par(_gather_fill)
     _write_rows_k = _jit_par(_write_rows)
@@ -454,8 +465,7 @@ def _forbidden_arrays(
     lo = np.empty((L, N, R))
     hi = np.empty((L, N, R))
     for s, (_, arcs) in enumerate(batch.forbidden):
-        w = min(R, arcs.lo.shape[-1])
-        lo[s, :, :w], hi[s, :, :w] = arcs.lo[:, :w], arcs.hi[:, :w]
+        _copy_arcs(lo[s], hi[s], arcs.lo, arcs.hi, min(R, arcs.lo.shape[-1]))
     return lo, hi, cnt
 
 
