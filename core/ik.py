@@ -809,6 +809,7 @@ def solve_batch_rows(
             f"robot '{chain.name}' is not of the mrobot S-R-S type; use solve()", field="robot"
         )
     N = len(targets)
+    obstacles = tuple(obstacles)
     seeds = _check_options(
         chain,
         N,
@@ -829,10 +830,11 @@ def solve_batch_rows(
             f"robot '{chain.name}' has no trunk or shoulder joint; omit trunk/shoulder",
             field="trunk" if tr is not None else "shoulder",
         )
-    if obstacles and N > OBSTACLE_CHUNK_ROWS:
+    if N > OBSTACLE_CHUNK_ROWS and len({ob.id for ob in obstacles}) == len(obstacles) > 0:
         # every row's answer is its own: solved in chunks, the arrays sized by the obstacle
         # roots (the roots (N, obstacles, 32), each row's arcs room for all of them) stay
-        # bounded, whatever the batch
+        # bounded, whatever the batch (the chunks' sources are merged by name: obstacles
+        # that share an id, which the API refuses, stay in one piece)
         parts = []
         for a in range(0, N, OBSTACLE_CHUNK_ROWS):
             sl = slice(a, min(N, a + OBSTACLE_CHUNK_ROWS))

@@ -591,6 +591,9 @@ def partition_size(obs_roots: Any) -> int:
 PARALLEL_MIN_ROWS = 512
 """Batches at least this large use the multi-threaded kernels; smaller ones (and every call
 made where threads are unwanted) the serial ones, which have no thread start-up cost."""
+ROOTS_PARALLEL_MIN_ROWS = 64
+"""The obstacle root search, a heavy kernel per row and obstacle, is multi-threaded from
+this many rows when rows x obstacles reach :data:`PARALLEL_MIN_ROWS`."""
 
 
 def _pack_obstacles(obs: list[tuple[Array, NDArray[np.bool_]]], N: int) -> tuple[Array, Any]:
@@ -894,7 +897,8 @@ def _far_from_arm(
         ds = math.sqrt((d[0] - S[0]) ** 2 + (d[1] - S[1]) ** 2 + (d[2] - S[2]) ** 2)
         dw = math.sqrt((d[0] - W[0]) ** 2 + (d[1] - W[1]) ** 2 + (d[2] - W[2]) ** 2)
         rad = d[3] if kind == 0 else math.sqrt(d[3] ** 2 + d[4] ** 2 + d[5] ** 2)
-    return min(ds - lu, dw - lf) - max(ru, re, rf) - rad - margin > 0
+    # a box's rotation may be 1e-6 from orthonormal (core.obstacles.Box), which scales it
+    return min(ds - lu, dw - lf) - max(ru, re, rf) - rad * (1.0 + 1e-5) - margin > 1e-9
 
 
 def _obstacle_rows(
@@ -1063,7 +1067,9 @@ def _roots_of(
     roots, start = run_kernel(
         _obstacles_par,
         _obstacles_ser,
-        N * kinds.shape[1] >= PARALLEL_MIN_ROWS,  # a root search per row and obstacle
+        # a root search per row and obstacle; small batches (the fast path's, on the event
+        # loop) never wait for PARALLEL_LOCK
+        N >= ROOTS_PARALLEL_MIN_ROWS and N * kinds.shape[1] >= PARALLEL_MIN_ROWS,
         kinds,
         data,
         np.ascontiguousarray(geo),

@@ -366,3 +366,55 @@ def test_a_batch_with_obstacles_solved_in_chunks_answers_as_one(options, monkeyp
     assert ik_results_json(chunks) == ik_results_json(whole)
     assert 50 < (whole.status == 0).sum() < 300 and (whole.status == 1).any()
     assert len({k for k, _ in whole.forbidden if k.startswith("obstacle:")}) >= 3
+
+
+def test_obstacles_that_share_an_id_stay_apart_in_a_large_batch(monkeypatch):
+    """Library obstacles default to id "0"; chunks merge sources by name, so a batch whose
+    obstacles share an id is solved whole: one forbidden source per obstacle, as before."""
+    chain = mrobot9()
+    rng = np.random.default_rng(4)
+    q = rng.uniform(chain.limits[:, 0], chain.limits[:, 1], (100, 9))
+    t = Targets.from_poses(fk(chain, q))
+    F = link_frames(chain, q[:3])
+    obstacles = [Sphere(F[k, 5, :3, 3], 0.1) for k in range(3)]  # ids all "0"
+    kw = {"trunk": q[:, 0], "shoulder": q[:, 1], "obstacles": obstacles}
+    whole = ik.solve_batch(chain, t, **kw)  # type: ignore[arg-type]
+    monkeypatch.setattr(ik, "OBSTACLE_CHUNK_ROWS", 16)
+    chunks = ik.solve_batch(chain, t, **kw)  # type: ignore[arg-type]
+    names = [k for k, _ in chunks.forbidden if k.startswith("obstacle:")]
+    assert names == ["obstacle:0"] * 3
+    for (k1, a1), (k2, a2) in zip(whole.forbidden, chunks.forbidden, strict=True):
+        assert k1 == k2 and np.array_equal(a1.count, a2.count)
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="numba is not installed: only the numpy path exists")
+def test_the_bound_allows_for_a_box_rotation_a_little_off_orthonormal():
+    """core.obstacles.Box takes a rotation up to 1e-6 from orthonormal, which scales the box
+    the clearance sees: a box whose corner points at the elbow of a folded arm (where the
+    bound is tight) from just past the bound's threshold touches the arm, and is searched."""
+    from core.arm import arm_geometry
+    from core.sector_kernel import _clear_at, _far_from_arm, pack_obstacles
+
+    g = arm_geometry(mrobot9())
+    radii = (0.04, 0.05, 0.035)
+    S, E, W, tmp = np.empty(3), np.empty(3), np.empty(3), np.empty(9)
+    h = np.array([0.3, 0.25, 0.2])
+    rad = float(np.linalg.norm(h))
+    rng = np.random.default_rng(2)
+    for _ in range(8):
+        # folded arm: the circle of radius 0 (a_c = Lu), the wrist at Lu - Lf along n
+        n = rng.normal(size=3)
+        n /= np.linalg.norm(n)
+        u = np.cross(n, [1.0, 0.0, 0.0])
+        u /= np.linalg.norm(u)
+        geo = np.concatenate([[g.lu, 0.0], n, u, np.cross(n, u), np.eye(3).ravel(), np.zeros(3),
+                              (g.lu - g.lf) * n])  # fmt: skip
+        # the rotation that turns the corner -h toward the elbow, scaled by 1 - 4e-7
+        a, b = -h / rad, -n
+        v, c = np.cross(a, b), float(a @ b)
+        vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+        R = (np.eye(3) + vx + vx @ vx / (1 + c)) * (1 - 4e-7)
+        box = Box((g.lu + max(radii) + 1e-8 + rad) * n, 2 * h, R)
+        data = pack_obstacles([box])[1]
+        assert _clear_at(2, data[0], geo, 0.0, *radii, 0.0, S, E, W, tmp) < 0
+        assert not _far_from_arm(2, data[0], geo, *radii, 0.0, S, E, W, tmp)
