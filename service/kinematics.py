@@ -106,9 +106,16 @@ class IKPlan:
 
     @property
     def cheap(self) -> bool:
-        """Small closed-form work (at most :data:`INLINE_MAX_TARGETS` targets): fine to
-        compute on the event loop, where a thread hop would cost more than the work."""
-        return self.closed_form and len(self.call.targets) <= INLINE_MAX_TARGETS
+        """Small closed-form work (at most :data:`INLINE_MAX_TARGETS` targets, no obstacle):
+        fine to compute on the event loop, where a thread hop would cost more than the work.
+        Obstacles are not: a target they block searches its circle for each of them at each
+        body angle it tries (2 targets among 8 obstacles took up to 52 ms, 1 among 16 up
+        to 11 ms, over 20 random scenes each)."""
+        return (
+            self.closed_form
+            and len(self.call.targets) <= INLINE_MAX_TARGETS
+            and not self.call.kwargs.get("obstacles")
+        )
 
 
 INLINE_MAX_TARGETS = 16

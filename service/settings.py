@@ -21,8 +21,9 @@ def _cpu_count() -> int:
 
 
 DEFAULT_MAX_NUMERICAL_TARGETS = 1000
-DEFAULT_MAX_OBSTACLE_PAIRS = 500_000
 """The default of ``MROBOT_MAX_NUMERICAL_TARGETS``."""
+DEFAULT_MAX_OBSTACLE_PAIRS = 500_000
+"""The default of ``MROBOT_MAX_OBSTACLE_PAIRS``."""
 
 
 class Settings(BaseSettings):

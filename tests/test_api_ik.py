@@ -563,6 +563,23 @@ def test_ik_small_request_past_the_fast_path_is_decoded_once(client, monkeypatch
     assert got["results"] == orjson.loads(orjson.dumps(expected["results"]))
 
 
+def test_small_ik_requests_with_obstacles_are_not_computed_on_the_event_loop():
+    """The event loop computes only small closed-form requests without obstacles: a target
+    that obstacles block searches the circle for each at every body angle it tries."""
+    from service.catalog import RobotCatalog
+    from service.kinematics import plan_ik
+
+    body = {"targets": pose_targets(MROBOT9, reachable_q(n=1))}
+    sphere = {"type": "sphere", "center": [2.0, 0.0, 0.0], "radius": 0.1}
+
+    def cheap(b: dict) -> bool:
+        return plan_ik(orjson.dumps(b), catalog=RobotCatalog(), max_targets=10).cheap
+
+    assert cheap(body)
+    assert not cheap({**body, "obstacles": [sphere]})
+    assert cheap({**body, "obstacles": []})
+
+
 _POSE = {"position": [0.3, 0.6, 0.3], "orientation": [0.0, 0.0, 0.0, 1.0]}
 
 
