@@ -897,8 +897,10 @@ def _far_from_arm(
         ds = math.sqrt((d[0] - S[0]) ** 2 + (d[1] - S[1]) ** 2 + (d[2] - S[2]) ** 2)
         dw = math.sqrt((d[0] - W[0]) ** 2 + (d[1] - W[1]) ** 2 + (d[2] - W[2]) ** 2)
         rad = d[3] if kind == 0 else math.sqrt(d[3] ** 2 + d[4] ** 2 + d[5] ** 2)
-    # a box's rotation may be 1e-6 from orthonormal (core.obstacles.Box), which scales it
-    return min(ds - lu, dw - lf) - max(ru, re, rf) - rad * (1.0 + 1e-5) - margin > 1e-9
+    # a box's rotation may be 1e-6 from orthonormal (core.obstacles.Box), which scales the
+    # box and the distances to it by up to that: a slack of 1e-5 of every length involved
+    slack = 1e-5 * (ds + dw + rad) + 1e-9
+    return min(ds - lu, dw - lf) - max(ru, re, rf) - rad - margin > slack
 
 
 def _obstacle_rows(
