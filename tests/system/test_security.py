@@ -90,6 +90,13 @@ def test_every_v1_route_needs_the_token(guarded: TestClient) -> None:
             assert r.status_code != 401, (method, url)
             checked += 1
     assert checked >= 13
+    # /readyz is 503 while the kernels compile in the background (cold numba cache): wait
+    wait_for(
+        lambda: {"code": guarded.get("/readyz").status_code},
+        lambda d: d["code"] == 200,
+        timeout=300,
+        what="/readyz without a token",
+    )
     for path in OPEN_PATHS:
         assert guarded.get(path).status_code == 200
 
