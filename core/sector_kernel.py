@@ -803,6 +803,13 @@ def _clear_at(
     tmp: Any,
 ) -> float:
     """Clearance at alpha; geo = a_c, r, n(3), u(3), v(3), R_sh(9 row-major), p_sh(3), W'(3)."""
+    _arm_points(geo, alpha, S, E, W)
+    return _clear(kind, d, S, E, W, ru, re, rf, margin, tmp)
+
+
+@_njit()
+def _arm_points(geo: Any, alpha: float, S: Any, E: Any, W: Any) -> None:
+    """Shoulder S, elbow E at alpha and wrist W of the circle ``geo`` (see :func:`_clear_at`)."""
     ca, sa = math.cos(alpha), math.sin(alpha)
     a_c, r = geo[0], geo[1]
     e0 = a_c * geo[2] + r * (ca * geo[5] + sa * geo[8])
@@ -813,7 +820,16 @@ def _clear_at(
         S[k] = geo[20 + k]
         E[k] = geo[20 + k] + geo[row] * e0 + geo[row + 1] * e1 + geo[row + 2] * e2
         W[k] = geo[20 + k] + geo[row] * geo[23] + geo[row + 1] * geo[24] + geo[row + 2] * geo[25]
-    return _clear(kind, d, S, E, W, ru, re, rf, margin, tmp)
+
+
+@_njit()
+def _arm_reach(geo: Any, S: Any, E: Any, W: Any) -> tuple[float, float]:
+    """S and W of the circle ``geo`` into ``S, W`` (E scratch), and the lengths Lu = |E - S|
+    and |W - E|, the same for every alpha: what :func:`_far_from_arm` needs of a target."""
+    _arm_points(geo, 0.0, S, E, W)
+    lu = math.sqrt(geo[0] ** 2 + geo[1] ** 2)
+    lf = math.sqrt((E[0] - W[0]) ** 2 + (E[1] - W[1]) ** 2 + (E[2] - W[2]) ** 2)
+    return lu, lf
 
 
 ISOLATE_WIDTH = 1e-3
@@ -870,25 +886,13 @@ def _illinois(
 
 @_njit()
 def _far_from_arm(
-    kind: int,
-    d: Any,
-    geo: Any,
-    ru: float,
-    re: float,
-    rf: float,
-    margin: float,
-    S: Any,
-    E: Any,
-    W: Any,
-    tmp: Any,
+    kind: int, d: Any, S: Any, W: Any, lu: float, lf: float, rmax: float, margin: float
 ) -> bool:
-    """Whether obstacle ``(kind, d)`` is clear of the moving arm (:func:`_clear`) at every
-    alpha of the circle ``geo``, by a bound: every moving point is within Lu of S or within
-    |W - E| of W, so an obstacle farther than that from both, plus the radii, never touches
-    it (a sphere by its centre, a capsule by its segment, a box by its bounding sphere)."""
-    _clear_at(kind, d, geo, 0.0, ru, re, rf, margin, S, E, W, tmp)
-    lu = math.sqrt(geo[0] ** 2 + geo[1] ** 2)  # |E' - S'| = Lu for every alpha
-    lf = math.sqrt((E[0] - W[0]) ** 2 + (E[1] - W[1]) ** 2 + (E[2] - W[2]) ** 2)
+    """Whether obstacle ``(kind, d)`` is clear of the moving arm (:func:`_clear`, largest
+    radius ``rmax``) at every alpha of a circle (S, W, Lu, |W - E| of :func:`_arm_reach`),
+    by a bound: every moving point is within Lu of S or within |W - E| of W, so an obstacle
+    farther than that from both, plus the radii, never touches it (a sphere by its centre,
+    a capsule by its segment, a box by its bounding sphere)."""
     if kind == 1:
         ds = _pt_seg(S, d[0:3], d[3:6])
         dw = _pt_seg(W, d[0:3], d[3:6])
@@ -900,7 +904,7 @@ def _far_from_arm(
     # a box's rotation may be 1e-6 from orthonormal (core.obstacles.Box), which scales the
     # box and the distances to it by up to that: a slack of 1e-5 of every length involved
     slack = 1e-5 * (ds + dw + rad) + 1e-9
-    return min(ds - lu, dw - lf) - max(ru, re, rf) - rad - margin > slack
+    return min(ds - lu, dw - lf) - rmax - rad - margin > slack
 
 
 def _obstacle_rows(
@@ -935,11 +939,14 @@ def _obstacle_rows(
         st_c1 = np.empty(4096)
         found = np.empty(MAX_OBSTACLE_ROOTS * 4)
         lip = geo[i, 1] * (1.0 + 1e-9) + 1e-15
+        S0, E0, W0 = np.empty(3), np.empty(3), np.empty(3)
+        lu, lf = _arm_reach(geo[i], S0, E0, W0)
+        rmax = max(ru, re, rf)
         for o in range(n_obs):
             kind, d = kinds[i, o], data[i, o]
             if kind < 0:
                 continue
-            if _far_from_arm(kind, d, geo[i], ru, re, rf, margin, S, E, W, tmp):
+            if _far_from_arm(kind, d, S0, W0, lu, lf, rmax, margin):
                 continue
             for k in range(grid + 1):
                 vals[k] = _clear_at(

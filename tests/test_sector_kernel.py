@@ -301,7 +301,7 @@ def test_an_obstacle_the_bound_skips_is_clear_of_the_arm_at_every_alpha():
     sphere, capsule and box it calls far is clear at 4096 alphas of the circle, and it
     calls far some of every kind (and not the others)."""
     from core.arm import arm_geometry, geometry_vector
-    from core.sector_kernel import _clear_at, _far_from_arm, pack_obstacles
+    from core.sector_kernel import _arm_reach, _clear_at, _far_from_arm, pack_obstacles
 
     chain = mrobot9()
     g = arm_geometry(chain)
@@ -329,9 +329,11 @@ def test_an_obstacle_the_bound_skips_is_clear_of_the_arm_at_every_alpha():
     alphas = np.linspace(-np.pi, np.pi, 4096)
     far = {0: 0, 1: 0, 2: 0}
     near = {0: 0, 1: 0, 2: 0}
+    S0, E0, W0 = np.empty(3), np.empty(3), np.empty(3)
     for i in range(geo.shape[0]):
+        lu, lf = _arm_reach(geo[i], S0, E0, W0)
         for kind, d in zip(kinds, data, strict=True):
-            if _far_from_arm(kind, d, geo[i], *radii, 0.01, S, E, W, tmp):
+            if _far_from_arm(kind, d, S0, W0, lu, lf, max(radii), 0.01):
                 far[kind] += 1
                 clear = [_clear_at(kind, d, geo[i], a, *radii, 0.01, S, E, W, tmp) for a in alphas]
                 assert min(clear) > 0
@@ -393,7 +395,7 @@ def test_the_bound_allows_for_a_box_rotation_a_little_off_orthonormal():
     the clearance sees: a box whose corner points at the elbow of a folded arm (where the
     bound is tight) from just past the bound's threshold touches the arm, and is searched."""
     from core.arm import arm_geometry
-    from core.sector_kernel import _clear_at, _far_from_arm, pack_obstacles
+    from core.sector_kernel import _arm_reach, _clear_at, _far_from_arm, pack_obstacles
 
     g = arm_geometry(mrobot9())
     radii = (0.04, 0.05, 0.035)
@@ -417,4 +419,5 @@ def test_the_bound_allows_for_a_box_rotation_a_little_off_orthonormal():
         box = Box((g.lu + max(radii) + 1e-8 + rad) * n, 2 * h, R)
         data = pack_obstacles([box])[1]
         assert _clear_at(2, data[0], geo, 0.0, *radii, 0.0, S, E, W, tmp) < 0
-        assert not _far_from_arm(2, data[0], geo, *radii, 0.0, S, E, W, tmp)
+        lu, lf = _arm_reach(geo, S, E, W)
+        assert not _far_from_arm(2, data[0], S, W, lu, lf, max(radii), 0.0)
