@@ -29,7 +29,7 @@ from core import ik as core_ik
 from core import ik_kernel, sector_kernel
 from core.ik import IKBatch, KernelRows
 
-__all__ = ["COMPILED_MIN_TARGETS", "ROWS_MAX_TARGETS", "ik_results_json"]
+__all__ = ["COMPILED_MIN_TARGETS", "ROWS_MAX_TARGETS", "ik_response_json", "ik_results_json"]
 
 COMPILED_MIN_TARGETS = 8
 """Batches of at least this many targets use the compiled writer (smaller ones the dicts,
@@ -538,6 +538,30 @@ def _rows_json(rows: KernelRows) -> bytes:
 def ik_results_json(batch: IKBatch | KernelRows) -> bytes:
     """``orjson.dumps(ik_results_batch(batch))``, byte for byte, without the dicts (kernel
     rows: of their :meth:`~core.ik.KernelRows.batch`)."""
+    got = _results(batch, b"", b"")
+    return got if isinstance(got, bytes) else got.tobytes()
+
+
+_RESPONSE_HEAD = b'{"results":'
+_RESPONSE_MID = b',"provenance":'
+
+
+def ik_response_json(batch: IKBatch | KernelRows, provenance: bytes) -> bytes | memoryview:
+    """The whole IK response, ``orjson.dumps({"results": orjson.Fragment(
+    ik_results_json(batch)), "provenance": orjson.Fragment(provenance)})`` byte for byte,
+    ``provenance`` being encoded JSON. A large batch is written straight into the buffer
+    that the memoryview returned holds: each copy of its tens of MB (into a ``bytes``,
+    then into the response) cost 10-20 ms here."""
+    tail = _RESPONSE_MID + provenance + b"}"
+    got = _results(batch, _RESPONSE_HEAD, tail)
+    if isinstance(got, bytes):
+        return b"".join((_RESPONSE_HEAD, got, tail))
+    return got.data  # a memoryview of the array
+
+
+def _results(batch: IKBatch | KernelRows, head: bytes, tail: bytes) -> bytes | NDArray[np.uint8]:
+    """The results array as bytes, or (compiled writer of an :class:`IKBatch`) as a byte
+    array that starts with ``head`` and ends with ``tail``."""
     if isinstance(batch, KernelRows):
         if _numba is not None and not batch.obstacle and len(batch) <= ROWS_MAX_TARGETS:
             return _rows_json(batch)
@@ -600,10 +624,13 @@ def ik_results_json(batch: IKBatch | KernelRows) -> bytes:
     )
     start = np.zeros(N + 1, np.int64)
     body = np.empty(0, np.uint8)
+    h = len(head)
     with lock:
         _write_rows_k(False, start, first, rows, body)
         np.cumsum(start, out=start)
-        body = np.empty(int(start[-1]) + 2, np.uint8)
-        body[0], body[-1] = ord("["), ord("]")
-        _write_rows_k(True, start + 1, first, rows, body)
-    return body.tobytes()
+        body = np.empty(h + int(start[-1]) + 2 + len(tail), np.uint8)
+        body[:h] = np.frombuffer(head, np.uint8)
+        body[body.shape[0] - len(tail) :] = np.frombuffer(tail, np.uint8)
+        body[h], body[h + int(start[-1]) + 1] = ord("["), ord("]")
+        _write_rows_k(True, start + h + 1, first, rows, body)
+    return body

@@ -23,7 +23,7 @@ from typing import Any
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service.auth import has_token, route_path
-from service.kinematics import INLINE_MAX_BODY, forward_kinematics, plan_ik, run_ik
+from service.kinematics import INLINE_MAX_BODY, forward_kinematics, ik_response, plan_ik
 from service.readiness import KERNELS_READY
 from service.responses import dump_json, send_json
 
@@ -81,7 +81,7 @@ def _small(scope: Scope, limit: int) -> bool:
     return False
 
 
-def _answer(state: Any, scope: Scope, path: str, body: bytes) -> bytes | None:
+def _answer(state: Any, scope: Scope, path: str, body: bytes) -> bytes | memoryview | None:
     """The response body, or None to let the route answer (large work, or any error)."""
     try:
         limit = state.settings.max_targets
@@ -100,7 +100,7 @@ def _answer(state: Any, scope: Scope, path: str, body: bytes) -> bytes | None:
         scope.setdefault("state", {})["ik_plan"] = plan
         return None
     try:
-        return dump_json(run_ik(plan))
+        return ik_response(plan)
     except Exception:
         return None
 

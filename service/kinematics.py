@@ -15,7 +15,7 @@ from api_schemas.common import provenance
 from api_schemas.errors import LimitError
 from api_schemas.fk import check_width, fk_response, parse_fk_request
 from api_schemas.ik import IKCall, ik_call, ik_results, parse_ik_request
-from api_schemas.ik_json import ik_results_json
+from api_schemas.ik_json import ik_response_json, ik_results_json
 from api_schemas.robots import resolve_robot
 from core import fk as core_fk
 from core import ik as core_ik
@@ -24,6 +24,7 @@ from core.chain import Chain
 from core.kernels import fk_poses
 from service.catalog import RobotCatalog
 from service.errors import BodyDecodeError
+from service.responses import dump_json
 from service.settings import DEFAULT_MAX_NUMERICAL_TARGETS, DEFAULT_MAX_OBSTACLE_PAIRS
 
 __all__ = [
@@ -32,6 +33,7 @@ __all__ = [
     "IKPlan",
     "decode_json",
     "forward_kinematics",
+    "ik_response",
     "inverse_kinematics",
     "plan_ik",
     "run_ik",
@@ -161,9 +163,9 @@ def run_ik(plan: IKPlan) -> dict[str, Any]:
     wire: orjson.Fragment | list[dict[str, Any]]
     prov: orjson.Fragment | dict[str, Any]
     if plan.closed_form:
-        batch = core_ik.solve_batch_rows(chain, call.targets, **call.kwargs)
+        batch, encoded = _closed_form(plan)
         wire = orjson.Fragment(ik_results_json(batch))
-        prov = _closed_form_provenance(chain, plan.catalog, batch.solver)
+        prov = orjson.Fragment(encoded)
     else:
         results = core_ik.solve(chain, call.targets, **call.kwargs, rng=call.rng())
         wire = ik_results(results)
@@ -172,18 +174,35 @@ def run_ik(plan: IKPlan) -> dict[str, Any]:
     return {"results": wire, "provenance": prov}
 
 
-def _closed_form_provenance(chain: Chain, catalog: RobotCatalog, solver: str) -> orjson.Fragment:
+def ik_response(plan: IKPlan) -> bytes | memoryview:
+    """``dump_json(run_ik(plan))``, byte for byte: the response body of a planned IK
+    request. A large closed-form answer comes as a memoryview of the one buffer its
+    writer filled (:func:`api_schemas.ik_json.ik_response_json`), not copied again."""
+    if not plan.closed_form:
+        return dump_json(run_ik(plan))
+    batch, encoded = _closed_form(plan)
+    return ik_response_json(batch, encoded)
+
+
+def _closed_form(plan: IKPlan) -> tuple[core_ik.IKBatch | core_ik.KernelRows, bytes]:
+    """The closed-form answer of a plan, and its provenance encoded."""
+    call = plan.call
+    batch = core_ik.solve_batch_rows(call.chain, call.targets, **call.kwargs)
+    return batch, _closed_form_provenance(call.chain, plan.catalog, batch.solver)
+
+
+def _closed_form_provenance(chain: Chain, catalog: RobotCatalog, solver: str) -> bytes:
     """The provenance of a closed-form IK answer, encoded once per chain and solver (it
     holds nothing else: the version, the chain's hash and tolerances, the solver)."""
     key = (catalog.content_hash(chain), solver)
     got = chain.memo.get("ik_provenance")
     if isinstance(got, tuple) and got[0] == key:
-        cached: orjson.Fragment = got[1]
+        cached: bytes = got[1]
         return cached
     block = _provenance(chain, catalog, solver, core_ik.tolerances(chain))
-    fragment = orjson.Fragment(orjson.dumps(block))
-    chain.memo["ik_provenance"] = (key, fragment)
-    return fragment
+    encoded = orjson.dumps(block)
+    chain.memo["ik_provenance"] = (key, encoded)
+    return encoded
 
 
 def inverse_kinematics(

@@ -10,7 +10,7 @@ import orjson
 from starlette.responses import Response
 from starlette.types import Send
 
-__all__ = ["JSONBytesResponse", "dump_json", "send_json"]
+__all__ = ["EncodedJSONResponse", "JSONBytesResponse", "dump_json", "send_json"]
 
 _OPTIONS = orjson.OPT_SERIALIZE_NUMPY
 
@@ -42,8 +42,19 @@ class JSONBytesResponse(Response):
         return dump_json(content)
 
 
+class EncodedJSONResponse(Response):
+    """``application/json`` encoded already: bytes, or a memoryview of the buffer a writer
+    filled (sent as it is, not copied into a ``bytes`` first)."""
+
+    media_type = "application/json"
+
+
 async def send_json(
-    send: Send, status: int, body: bytes, *, extra_headers: Sequence[tuple[bytes, bytes]] = ()
+    send: Send,
+    status: int,
+    body: bytes | memoryview,
+    *,
+    extra_headers: Sequence[tuple[bytes, bytes]] = (),
 ) -> None:
     """Send a complete JSON reply on a raw ASGI ``send`` (for middlewares that answer before
     any route): headers ``content-type``, ``content-length``, then ``extra_headers``."""

@@ -539,6 +539,7 @@ def test_ik_small_request_past_the_fast_path_is_decoded_once(client, monkeypatch
     the plan the fast path validated: one decode, and the answer of a direct call."""
     import service.fastpath
     import service.kinematics
+    import service.routers.ik
     from service.catalog import RobotCatalog
     from service.kinematics import INLINE_MAX_TARGETS, inverse_kinematics
 
@@ -556,11 +557,48 @@ def test_ik_small_request_past_the_fast_path_is_decoded_once(client, monkeypatch
 
     monkeypatch.setattr(service.fastpath, "plan_ik", counted)
     monkeypatch.setattr(service.kinematics, "plan_ik", counted)
+    monkeypatch.setattr(service.routers.ik, "plan_ik", counted)
     r = ik(client, **body)
     assert r.status_code == 200
     assert len(calls) == 1
     got = r.json()
     assert got["results"] == orjson.loads(orjson.dumps(expected["results"]))
+
+
+def test_ik_response_bytes_are_the_encoding_of_the_answer(client):
+    """The route's body (written into one buffer for a large closed-form batch) is
+    dump_json of the answer object, byte for byte: a batch with a body retry and an
+    obstacle (the compiled writer), a few targets (the dict writer) and an inline chain
+    that numerical IK solves."""
+    from service.catalog import RobotCatalog
+    from service.kinematics import ik_response, plan_ik, run_ik
+    from service.responses import dump_json
+
+    catalog = RobotCatalog()
+    q = reachable_q(n=300)
+    robot = _six_r_robot()
+    six = [[0.3, -0.2, 0.5, 0.1, -0.4, 0.2], [0.1, 0.2, -0.3, 0.4, 0.1, -0.2]]
+    poses = client.post("/v1/fk", json={"robot": robot, "joints": six}).json()["poses"]
+    ball = {"type": "sphere", "center": [0.3, 0.2, 0.3], "radius": 0.05, "id": "ball"}
+    bodies = [
+        {"targets": pose_targets(MROBOT9, q), "obstacles": [ball]},
+        {"targets": pose_targets(MROBOT9, q[:3]), "branches": "all"},
+        {
+            "targets": [{k: p[k] for k in ("position", "orientation")} for p in poses],
+            "robot": robot,
+        },
+    ]
+    solvers = set()
+    for body in bodies:
+        raw = orjson.dumps(body)
+        plan = plan_ik(raw, catalog=catalog, max_targets=1000)
+        want = dump_json(run_ik(plan))
+        assert bytes(ik_response(plan)) == want
+        r = client.post("/v1/ik", content=raw)
+        assert r.status_code == 200
+        assert r.content == want
+        solvers.add(orjson.loads(want)["provenance"]["solver"])
+    assert "closed_form" in solvers and len(solvers) == 2
 
 
 def test_small_ik_requests_with_obstacles_are_not_computed_on_the_event_loop():

@@ -7,7 +7,12 @@ import orjson
 import pytest
 
 from api_schemas.ik import ik_results, ik_results_batch
-from api_schemas.ik_json import COMPILED_MIN_TARGETS, ROWS_MAX_TARGETS, ik_results_json
+from api_schemas.ik_json import (
+    COMPILED_MIN_TARGETS,
+    ROWS_MAX_TARGETS,
+    ik_response_json,
+    ik_results_json,
+)
 from core.fk import fk, link_frames
 from core.ik import KernelRows, solve_batch, solve_batch_rows
 from core.ik_types import Targets
@@ -31,6 +36,20 @@ def test_batch_wire_equals_object_wire():
         fast = orjson.dumps(ik_results_batch(b), option=orjson.OPT_SERIALIZE_NUMPY)
         slow = orjson.dumps(ik_results(b.results()), option=orjson.OPT_SERIALIZE_NUMPY)
         assert orjson.loads(fast) == orjson.loads(slow)
+
+
+PROVENANCE = orjson.dumps({"version": "x", "robot_hash": "h\u00e9", "tolerances": {"a": 1e-9}})
+
+
+def _assert_response_bytes(batch, results: bytes) -> None:
+    """ik_response_json(batch, provenance) is the orjson encoding of the response object
+    with ``results`` (the encoded results array) and PROVENANCE, byte for byte."""
+    want = orjson.dumps(
+        {"results": orjson.Fragment(results), "provenance": orjson.Fragment(PROVENANCE)}
+    )
+    got = ik_response_json(batch, PROVENANCE)
+    assert bytes(got) == want
+    assert len(got) == len(want)  # a memoryview's length is its byte count
 
 
 def _mixed_targets(chain, rng, n):
@@ -68,6 +87,7 @@ def test_compiled_json_equals_orjson_of_the_dicts(n):
         seen.update(b.status.tolist())
         slow = orjson.dumps(ik_results_batch(b), option=orjson.OPT_SERIALIZE_NUMPY)
         assert ik_results_json(b) == slow
+        _assert_response_bytes(b, slow)
     if n >= 100:
         assert seen == {0, 1, 2}  # the cases reach every status
 
@@ -75,6 +95,7 @@ def test_compiled_json_equals_orjson_of_the_dicts(n):
 def test_compiled_json_of_an_empty_batch():
     b = solve_batch(mrobot9(), Targets.from_poses(np.zeros((0, 4, 4))))
     assert ik_results_json(b) == b"[]"
+    _assert_response_bytes(b, b"[]")
 
 
 def _batches_equal(a, b):
@@ -141,6 +162,7 @@ def test_kernel_rows_write_what_their_batch_writes(robot, n):
         seen.update(want.status.tolist())
         slow = orjson.dumps(ik_results_batch(want), option=orjson.OPT_SERIALIZE_NUMPY)
         assert ik_results_json(got) == slow
+        _assert_response_bytes(got, slow)
         if isinstance(got, KernelRows):
             rows_seen += 1
             assert got.solver == want.solver

@@ -7,9 +7,9 @@ from starlette.concurrency import run_in_threadpool
 
 from api_schemas.ik import IKRequest, IKResponse
 from service.catalog import RobotCatalog
-from service.kinematics import IKPlan, collector_paused, inverse_kinematics, run_ik
+from service.kinematics import IKPlan, collector_paused, ik_response, plan_ik
 from service.openapi import COMMON_ERRORS, json_request_body
-from service.responses import JSONBytesResponse
+from service.responses import EncodedJSONResponse
 from service.settings import Settings
 
 __all__ = ["router"]
@@ -24,7 +24,7 @@ router = APIRouter(prefix="/ik", tags=["kinematics"])
     openapi_extra=json_request_body(IKRequest),
     responses=COMMON_ERRORS,
 )
-async def post_ik(request: Request) -> JSONBytesResponse:
+async def post_ik(request: Request) -> EncodedJSONResponse:
     """Batch IK: per-target status, solutions, feasible and forbidden alpha intervals.
 
     Runs in the thread pool; small closed-form requests get here only while the kernels
@@ -40,18 +40,18 @@ async def post_ik(request: Request) -> JSONBytesResponse:
     return await run_in_threadpool(_solve, body, state.catalog, settings)
 
 
-def _run(plan: IKPlan) -> JSONBytesResponse:
+def _run(plan: IKPlan) -> EncodedJSONResponse:
     with collector_paused():
-        return JSONBytesResponse(run_ik(plan))
+        return EncodedJSONResponse(ik_response(plan))
 
 
-def _solve(body: bytes, catalog: RobotCatalog, settings: Settings) -> JSONBytesResponse:
+def _solve(body: bytes, catalog: RobotCatalog, settings: Settings) -> EncodedJSONResponse:
     with collector_paused():
-        out = inverse_kinematics(
+        plan = plan_ik(
             body,
             catalog=catalog,
             max_targets=settings.max_targets,
             max_numerical=settings.max_numerical_targets,
             max_obstacle_pairs=settings.max_obstacle_pairs,
         )
-        return JSONBytesResponse(out)
+        return EncodedJSONResponse(ik_response(plan))
