@@ -1663,7 +1663,9 @@ class _ClosedForm:
             # ties to rounding (mirror branches) keep the branch order on either path
             key2 = np.where(valid, -np.round(sc, 9), np.inf)
             key2 = np.where(valid & (slots == best[:, None]), -np.inf, key2)
-        order = np.argsort(key2, axis=1, kind="stable")
+        # the valid slots first, by key2 (a valid slot's key may be inf: its branch's
+        # policy score, at an arc's end, can round to no arc while the slot's test found one)
+        order = np.lexsort((key2, ~valid), axis=1)
         valid = np.take_along_axis(valid, order, 1)
         slots = np.take_along_axis(slots, order, 1)
         Jall = np.take_along_axis(Jall, order[..., None], 1)

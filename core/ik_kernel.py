@@ -412,6 +412,14 @@ def _round9(x: float) -> float:
 
 
 @_njit()
+def _sorts_after(valid: Any, key: Any, a: int, b: int) -> bool:
+    """Whether slot a sorts after slot b: valid slots first, then by key."""
+    if valid[a] != valid[b]:
+        return bool(valid[b])
+    return bool(key[a] > key[b])
+
+
+@_njit()
 def _policy(lo: Any, hi: Any, cnt: int, mode: int, ta: float, inset: float) -> tuple[float, float]:
     """The alpha the policy picks on one branch's arcs and its score (see
     ``core.ik._ClosedForm._policy``)."""
@@ -722,13 +730,15 @@ def _finish_kernel(
                         key2[k] = -math.inf
                 valid[k] = ok
             step_any[i] = stepf
-            # stable order by key2 (insertion sort of at most 8)
+            # stable order: the valid slots first, by key2 (insertion sort of at most 8;
+            # a valid slot's key may be inf: its branch's policy score, at an arc's end,
+            # can round to no arc while the slot's own test found one)
             for a in range(S):
                 order[a] = a
             for a in range(1, S):
                 x = order[a]
                 j = a - 1
-                while j >= 0 and key2[order[j]] > key2[x]:
+                while j >= 0 and _sorts_after(valid, key2, order[j], x):
                     order[j + 1] = order[j]
                     j -= 1
                 order[j + 1] = x

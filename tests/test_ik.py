@@ -854,3 +854,41 @@ def test_a_fixed_body_angle_outside_its_range_as_a_number_forbids_every_alpha(
     body = [s for s in r.alpha_forbidden if s.source in ("joint:trunk:upper", "joint:trunk:lower")]
     body += [s for s in r.alpha_forbidden if s.source.startswith("joint:shoulder:")]
     assert [(s.source, s.lo, s.hi) for s in body] == [(source, -np.pi, np.pi)]
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_fixed_alpha_a_turn_off_an_arc_end_returns_only_valid_solutions(monkeypatch, compiled):
+    """A fixed alpha at the end of a branch's arc, given a full turn off, lists each
+    valid solution once, all of them finite (the branch's policy score can round to no
+    arc there while the slot's own test finds one: such a valid solution sorted among
+    the invalid slots, and an invalid slot, all NaN, took its place in the list)."""
+    import core.ik as ik
+
+    monkeypatch.setattr(ik, "COMPILED", compiled)
+    chain = mrobot9()
+    rng = np.random.default_rng(7)
+    q = rng.uniform(chain.limits[:, 0], chain.limits[:, 1], (40, 9))
+    q[:, :2] = 0.0
+    t = Targets.from_poses(fk(chain, q))
+    first = solve_batch(chain, t, trunk=0.0, shoulder=0.0, branches="all")
+    rows, alphas = [], []
+    for i in range(len(t)):
+        for k in range(first.count[i]):
+            sf = first.solution_feasible
+            for r in range(sf.count[i, k]):
+                for end in (sf.lo[i, k, r], sf.hi[i, k, r]):
+                    for turn in (-2 * np.pi, 2 * np.pi):
+                        rows.append(i)
+                        alphas.append(end + turn)
+    rows_a = np.array(rows)
+    got = solve_batch(
+        chain, t.rows(rows_a), trunk=0.0, shoulder=0.0, alpha=np.array(alphas), branches="all"
+    )
+    assert len(rows) > 300
+    for j in range(len(rows)):
+        c = got.count[j]
+        J = got.joints[j, :c]
+        assert np.isfinite(J).all() and np.isfinite(got.alpha[j, :c]).all()
+        signs = {tuple(b) for b in got.branch[j, :c].tolist()}
+        assert len(signs) == c and (0, 0, 0) not in signs
+        assert (got.status[j] == 0) == (c > 0)
