@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from core.chain import Chain
 
 __all__ = [
+    "TEMPLATE_TOL",
     "ArmGeometry",
     "ArmSolution",
     "Circle",
@@ -100,17 +101,24 @@ def _template_twists(g: ArmGeometry) -> Array:
     return np.array(rows + arm)
 
 
-_DEFAULT_KEY = f"arm_geometry:{1e-9}"  # the memo key of the default tolerance, formatted once
+TEMPLATE_TOL = 1e-12
+"""How far [m, or unitless for axes] a chain's twists and home pose may be from the S-R-S
+template's for the closed-form IK to take it: the closed form solves the template and
+verifies its solutions by the template's FK, so a chain 1e-9 off (the verification
+tolerance) had solutions up to 2e-9 m off by the chain's own FK, reported as 1e-16. Off
+by 1e-12 at most, a solution is within a few 1e-12 m of the template's pose."""
+
+_DEFAULT_KEY = f"arm_geometry:{TEMPLATE_TOL}"  # the memo key of the default, formatted once
 
 
-def arm_geometry(chain: Chain, *, tol: float = 1e-9) -> ArmGeometry | None:
+def arm_geometry(chain: Chain, *, tol: float = TEMPLATE_TOL) -> ArmGeometry | None:
     """Recognise the S-R-S template in ``chain``; ``None`` if it does not match.
 
     Joints must be revolute with the template's axes and axis points (to ``tol``) and the
     home tool pose must be ``(I, (0, l1+l23+lu+lf+lh, l0))``. The answer is cached on the
     (immutable) chain.
     """
-    key = _DEFAULT_KEY if tol == 1e-9 else f"arm_geometry:{tol}"
+    key = _DEFAULT_KEY if tol == TEMPLATE_TOL else f"arm_geometry:{tol}"
     if key in chain.memo:
         cached = chain.memo[key]
         return cached if isinstance(cached, ArmGeometry) else None

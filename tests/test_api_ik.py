@@ -720,3 +720,29 @@ def test_warm_up_runs_every_request_without_error(monkeypatch):
     service.warmup.warm_kernels(RobotCatalog())
     assert errors == []
     assert service.readiness.KERNELS_READY.is_set()
+
+
+def test_a_chain_near_the_template_is_solved_to_its_own_fk(client):
+    """The closed form solves (and verifies by) the S-R-S template: a chain 9e-10 m off it
+    (inside the 1e-9 verification tolerance) had solutions up to 2e-9 m off by its own FK,
+    reported as 1e-16. Such a chain is now solved numerically; one 1e-13 off keeps the
+    closed form; either way every solution reproduces the target by the chain's FK."""
+    base = client.get("/v1/robots/mrobot9").json()
+    q = reachable_q(n=3)
+    for off, solver in ((9e-10, "numerical"), (1e-13, "closed_form")):
+        robot = {**base, "name": "off", "joints": [dict(j) for j in base["joints"]]}
+        robot["joints"][2].pop("twist")
+        robot["joints"][2]["point"] = [off, 0.225, 0.4]
+        poses = client.post("/v1/fk", json={"robot": robot, "joints": q.tolist()}).json()
+        targets = [{k: p[k] for k in ("position", "orientation")} for p in poses["poses"]]
+        body = ik(client, robot=robot, targets=targets, branches="all").json()
+        assert body["provenance"]["solver"] == solver
+        for target, res in zip(targets, body["results"], strict=True):
+            assert res["status"] == "ok"
+            joints = [s["joints"] for s in res["solutions"]]
+            got = client.post("/v1/fk", json={"robot": robot, "joints": joints}).json()
+            for pose in got["poses"]:
+                dp = np.subtract(pose["position"], target["position"])
+                dq = abs(np.dot(pose["orientation"], target["orientation"]))
+                assert np.linalg.norm(dp) <= 1e-9
+                assert 2 * math.acos(min(1.0, dq)) <= 1e-7  # acos near 1: 1e-7 rad resolution
