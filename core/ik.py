@@ -1061,6 +1061,10 @@ BODY_GRID = (19, 7)
 REACH_MARGIN = 0.02
 """Fraction of the reach range ``lu + lf - |lu - lf|`` that the first body retry keeps the
 wrist centre inside each of its reach bounds."""
+MID_REACH_STEPS = 16
+"""Steps of :func:`mid_reach_path`, the body retry's last tries."""
+MID_REACH_TRIES = 6
+"""How many body angles of that path a target tries (in reach, nearest the policy first)."""
 REACH_FIRST_MIN_ROWS = 64
 """Batches from this size solve the first body retry of the rows out of reach at the
 policy in the first pass (one kernel run fewer); smaller ones leave it to the retry, where
@@ -1144,6 +1148,87 @@ def reach_body(
     return b1, g1, np.isfinite(best)
 
 
+def _line_sinusoid(
+    g: ArmGeometry, wrist: Array, beta: Array, gamma: Array, joint: int
+) -> tuple[Array, Array, Array]:
+    """Along the trunk (``joint`` 0) or the shoulder (1), the other body angle held, the
+    squared shoulder-to-wrist distance is ``A + R cos(t - phi)``: ``(A, R, phi) (N,)``."""
+
+    def dist2(t: float) -> Array:
+        tt = np.full_like(beta, t)
+        p = shoulder_frame(g, tt, gamma)[1] if joint == 0 else shoulder_frame(g, beta, tt)[1]
+        return np.einsum("ij,ij->i", wrist - p, wrist - p)
+
+    f0, f1, f2 = dist2(0.0), dist2(0.5 * np.pi), dist2(np.pi)
+    A, P = 0.5 * (f0 + f2), 0.5 * (f0 - f2)
+    return A, np.hypot(P, f1 - A), np.arctan2(f1 - A, P)
+
+
+def mid_reach_path(
+    g: ArmGeometry,
+    lim: Array,
+    wrist: Array,
+    beta: Array,
+    gamma: Array,
+    free_trunk: bool,
+    free_shoulder: bool,
+) -> tuple[Array, Array, Array]:
+    """The body retry's last tries: body angles that bring the wrist centre
+    ``wrist (N, 3)`` [m, in S] towards the middle of the arm's reach, from the given ones.
+
+    Each of :data:`MID_REACH_STEPS` steps moves one free body angle (in turn) to the angle
+    of its range whose shoulder-to-wrist distance is nearest ``(lu + lf + |lu - lf|) / 2``
+    (in closed form: along a body angle the squared distance is a sinusoid, see
+    :func:`reach_angle`). A target that only a nearly straight (or folded) arm reaches is
+    in reach from a small island of body angles around those that bring the wrist nearest
+    (farthest): the grid's points and :func:`reach_angle`'s single moves miss it, this path
+    enters it. Returns the angles after each step, ``(beta, gamma, cost) (N, steps)``,
+    cost ``|change| / range`` summed as on the grid, inf where the wrist centre is out of
+    reach."""
+    L = lim[:2]
+    span = np.maximum(L[:, 1] - L[:, 0], 1e-9)
+    r_hi, r_lo = g.lu + g.lf, abs(g.lu - g.lf)
+    mid2 = (0.5 * (r_hi + r_lo)) ** 2
+    b, c = beta.copy(), gamma.copy()
+    joints = [j for j, free in ((0, free_trunk), (1, free_shoulder)) if free]
+    out_b, out_c, out_cost = [], [], []
+    # one free angle reaches its best in one step; two alternate (a step that moves
+    # nothing adds no try)
+    for step in range(MID_REACH_STEPS if len(joints) == 2 else len(joints)):
+        joint = joints[step % len(joints)]
+        A, R, phi = _line_sinusoid(g, wrist, b, c, joint)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = np.arccos(np.clip((mid2 - A) / R, -1.0, 1.0))
+        cur = b if joint == 0 else c
+        prev = cur.copy()
+        ends = phi[:, None] + np.stack([x, -x, np.zeros_like(x), np.full_like(x, np.pi)], 1)
+        ends = cur[:, None] + np.mod(ends - cur[:, None] + np.pi, TWO_PI) - np.pi
+        lo, hi = L[joint]
+        cand = np.concatenate(
+            [ends, ends - TWO_PI, ends + TWO_PI, np.broadcast_to([lo, hi], (len(b), 2))], 1
+        )
+        f = A[:, None] + R[:, None] * np.cos(cand - phi[:, None])
+        bad = np.where((cand >= lo) & (cand <= hi), np.abs(f - mid2), np.inf)
+        # of the best (to rounding), the nearest: the path stays short
+        best = bad.min(axis=1, keepdims=True)
+        near = np.where(bad <= best * (1 + 1e-9) + 1e-15, np.abs(cand - cur[:, None]), np.inf)
+        t = cand[np.arange(len(b)), np.argmin(near, axis=1)]
+        if joint == 0:
+            b = t
+        else:
+            c = t
+        d = np.linalg.norm(wrist - shoulder_frame(g, b, c)[1], axis=1)
+        inside = (d <= r_hi) & (d >= r_lo) & (d > 1e-9) & (t != prev)
+        cost = np.abs(b - beta) / span[0] + np.abs(c - gamma) / span[1]
+        out_b.append(b)
+        out_c.append(c)
+        out_cost.append(np.where(inside, cost, np.inf))
+    if not out_b:
+        z = np.zeros((len(beta), 0))
+        return z, z, z
+    return np.stack(out_b, 1), np.stack(out_c, 1), np.stack(out_cost, 1)
+
+
 def _spread_order(order: NDArray[np.intp], ncand: NDArray[np.int64]) -> NDArray[np.intp]:
     """The body retry's grid order ``(P, K)``: the :data:`BODY_NEAREST` nearest of the
     ``ncand (P,)`` reachable points first, then the rest of the :data:`BODY_RETRIES` tries
@@ -1203,7 +1288,8 @@ def _retry_body(
 
     The grid spans the trunk and shoulder ranges (:data:`BODY_GRID`); grid points from which
     the wrist centre is out of reach are skipped without solving, and each failed target
-    tries at most :data:`BODY_RETRIES` of the others.
+    tries at most :data:`BODY_RETRIES` of the others, then at most :data:`MID_REACH_TRIES`
+    of :func:`mid_reach_path`.
     """
     pending = np.flatnonzero(batch.status != 0)
     if not pending.size:
@@ -1289,6 +1375,30 @@ def _retry_body(
             parts.append((idx[good], sub.take(np.flatnonzero(good))))
         solved[rows[good]] = True
         rows = rows[~good]
+    rows = np.flatnonzero(~solved)
+    if rows.size:
+        # last, body angles on the way to the middle of the reach (see mid_reach_path)
+        idx = pending[rows]
+        bl, gl, cost = mid_reach_path(
+            g, lim, wrist[rows], beta[idx], gamma[idx], free_trunk, free_shoulder
+        )
+        pick = np.argsort(cost, axis=1, kind="stable")[:, :MID_REACH_TRIES]
+        nline = np.isfinite(cost).sum(axis=1)
+        live = np.arange(rows.size)
+        for rank in range(pick.shape[1]):
+            live = live[nline[live] > rank]
+            if not live.size:
+                break
+            k = pick[live, rank]
+            idx = pending[rows[live]]
+            sub = _ClosedForm(
+                chain, g, targets.rows(idx), bl[live, k], gl[live, k], opts.rows(idx)
+            ).run(explain=False)
+            good = sub.status == 0
+            if np.any(good):
+                parts.append((idx[good], sub.take(np.flatnonzero(good))))
+            solved[rows[live[good]]] = True
+            live = live[~good]
     if first_try is not None:
         # where every try fails, the answer is the first try's, as when the first pass
         # made it (see solve_batch)

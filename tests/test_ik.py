@@ -717,6 +717,7 @@ def test_the_body_retry_reaches_grid_points_far_from_the_policy(monkeypatch, spr
 
     if not spread:
         monkeypatch.setattr(core_ik, "BODY_NEAREST", core_ik.BODY_RETRIES)
+        monkeypatch.setattr(core_ik, "MID_REACH_TRIES", 0)  # the last tries, after the grid
     chain = mrobot9()
     q = np.array(FAR_FROM_THE_POLICY)
     b = solve_batch(chain, Targets.from_poses(fk(chain, q)))
@@ -892,3 +893,41 @@ def test_a_fixed_alpha_a_turn_off_an_arc_end_returns_only_valid_solutions(monkey
         signs = {tuple(b) for b in got.branch[j, :c].tolist()}
         assert len(signs) == c and (0, 0, 0) not in signs
         assert (got.status[j] == 0) == (c > 0)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_free_body_angles_reach_a_target_that_only_a_nearly_straight_arm_reaches(
+    monkeypatch, compiled
+):
+    """A target that only a nearly straight arm reaches is in reach from a small island of
+    body angles, which the retry's grid and single moves missed ("unreachable" for 105 of
+    2402 such targets): with the body angles free, or one of them fixed where the target
+    was made, no such target is unreachable, and the answers are FK-exact."""
+    import core.ik as ik
+
+    monkeypatch.setattr(ik, "COMPILED", compiled)
+    chain = mrobot9()
+    rng = np.random.default_rng(3)
+    n = 400 if compiled else 80
+    lo, hi = chain.limits[:, 0], chain.limits[:, 1]
+    q = rng.uniform(lo, hi, (n, 9))
+    q[:, 5] = np.clip(rng.uniform(-0.05, 0.05, n), lo[5], hi[5])  # the elbow nearly straight
+    t = Targets.from_poses(fk(chain, q))
+    ok = solve_batch(chain, t, trunk=q[:, 0], shoulder=q[:, 1]).status == 0
+    assert ok.sum() > 0.7 * n
+    for kw in ({}, {"trunk": q[:, 0]}, {"shoulder": q[:, 1]}):
+        got = solve_batch(chain, t, **kw)
+        assert not np.any(ok & (got.status == 1)), kw
+        if not kw:
+            assert np.all(got.status[ok] == 0)
+        for i in np.flatnonzero(got.status == 0):
+            T = fk(chain, got.joints[i, 0])
+            assert np.abs(T - fk(chain, q[i])).max() < 1e-9
+    # the case that a reviewer found: in reach only near trunk 0.045, shoulder -0.38
+    one = Targets.from_position_quat(
+        np.array([[-0.04648047028005223, 1.0711311585217325, 0.005761901297472408]]),
+        np.array(
+            [[-0.07953222425294647, 0.8958737253328392, -0.09248722827720524, 0.4272364757007997]]
+        ),
+    )
+    assert solve(chain, one)[0].status is IKStatus.OK
