@@ -32,6 +32,7 @@ from api_schemas.common import (
 from api_schemas.errors import FieldError, LimitError
 from api_schemas.obstacles import MAX_OBSTACLES, ObstacleModel, obstacles_to_core
 from api_schemas.robots import RobotRef
+from core.arm import arm_geometry
 from core.chain import Chain
 from core.errors import ChainError
 from core.ik import STATUS_CODES, IKBatch
@@ -122,8 +123,9 @@ class IKOptions(WireModel):
     )
     alpha_policy: Literal["max_margin", "nearest", "preferred"] = Field(
         default="max_margin",
-        description="max_margin: centre of the widest feasible interval; nearest: closest to "
-        "the seed's alpha (needs seed); preferred: closest to preferred_alpha",
+        description="max_margin: centre of the widest feasible interval of one branch (the "
+        "solution's own alpha_feasible); nearest: closest to the seed's alpha (needs seed); "
+        "preferred: closest to preferred_alpha (closed-form robots only)",
     )
     preferred_alpha: Angle = Field(
         default=0.0, description="[rad], used by alpha_policy 'preferred'"
@@ -159,7 +161,8 @@ class IKOptions(WireModel):
         Annotated[float, Field(strict=True, gt=0.0, le=math.pi, allow_inf_nan=False)] | None
     ) = Field(
         default=DEFAULT_WRIST_BEND,
-        description="bound on the wrist bend |th8| [rad] (default 80 deg); null: no bound",
+        description="bound on the wrist bend |th8| [rad] (default 80 deg); null: no bound "
+        "(closed-form robots only: refused for one that is solved numerically)",
     )
     random_seed: Annotated[int, Field(strict=True, ge=0, le=2**63 - 1)] = Field(
         default=0, description="seed of the numerical solver's restarts (results are reproducible)"
@@ -399,6 +402,12 @@ def _per_target(value: float | list[float] | None, n: int, field: str) -> Any:
     return value
 
 
+_NO_CLOSED_FORM = (
+    "robot '{}' has no closed form (it is not of the mrobot S-R-S type) and is solved "
+    "numerically: {} applies to the closed form's elbow angle or wrist only"
+)
+
+
 def ik_call(query: IKQuery, chain: Chain) -> IKCall:
     """Check the options against ``chain`` and build the arguments of ``core.ik.solve``."""
     o = query.options
@@ -415,6 +424,16 @@ def ik_call(query: IKQuery, chain: Chain) -> IKCall:
         except ChainError as exc:
             index = chain.joint_names.index(exc.joint) if exc.joint in chain.joint_names else 0
             raise FieldError(("joint_limits", index), str(exc)) from None
+    if arm_geometry(chain) is None:
+        # options of the closed form that numerical IK has no meaning for: refused when
+        # given, not dropped (the wrist bend's default bound is the closed form's only)
+        given = o.model_fields_set
+        if "wrist_bend" in given and o.wrist_bend is not None:
+            raise FieldError(("wrist_bend",), _NO_CLOSED_FORM.format(chain.name, "wrist_bend"))
+        if o.alpha_policy == "preferred":
+            raise FieldError(
+                ("alpha_policy",), _NO_CLOSED_FORM.format(chain.name, "alpha_policy 'preferred'")
+            )
     kwargs: dict[str, Any] = {
         "trunk": _per_target(o.trunk, n_targets, "trunk"),
         "shoulder": _per_target(o.shoulder, n_targets, "shoulder"),

@@ -334,6 +334,27 @@ def _six_r_robot() -> dict:
     return {"name": "six_r", "joints": joints, "links": links, "home": home}
 
 
+def test_closed_form_options_are_refused_for_a_numerical_chain(client):
+    """Options that only the closed form has a meaning for (the wrist bend, the preferred
+    alpha) are refused for a robot solved numerically, not dropped: 422 naming the field;
+    the wrist bend's default and null are fine."""
+    robot = _six_r_robot()
+    target = {"position": [0.3, 0.2, 0.4], "orientation": [0.0, 0.0, 0.0, 1.0]}
+    for extra, field in (
+        ({"wrist_bend": 0.5}, "wrist_bend"),
+        ({"alpha_policy": "preferred"}, "alpha_policy"),
+    ):
+        r = ik(client, robot=robot, targets=[target], **extra)
+        assert r.status_code == 422, r.text
+        detail = r.json()["detail"][0]
+        assert detail["loc"] == ["body", field]
+        assert "solved numerically" in detail["msg"]
+    for extra in ({}, {"wrist_bend": None}):
+        r = ik(client, robot=robot, targets=[target], **extra)
+        assert r.status_code == 200, r.text
+        assert r.json()["provenance"]["solver"] == "numerical"
+
+
 def test_ik_numerical_chain(client):
     """A chain outside the closed-form template is solved numerically and says so."""
     robot = _six_r_robot()
