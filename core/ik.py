@@ -1977,12 +1977,34 @@ class _ClosedForm:
         out = _body_arcs(body_src, reach)
         joint_sets: dict[str, list[tuple[NDArray[np.intp], ArcSet]]] = {}
         keys = _limit_sources(self.names)  # joint k's lower and upper at 2 k, 2 k + 1
+        # a joint past its limits changes side where it crosses the middle of its gap
+        mid = self.lim.mean(axis=1) + np.pi
+        gap = np.where(self.lim[:, 1] - self.lim[:, 0] < TWO_PI - 1e-12, mid, np.nan)[:, None]
         for b in range(8):
             rows = np.flatnonzero((report == b) & reach)
             if not rows.size:
                 continue
             S, W, _, J = parts[b]
             S, W, J = S[rows], W[rows], J[rows]
+            br = ALL_BRANCHES[b]
+            aff = aff_rows(self.affs[br.elbow], rows)
+            cut = _inside(aff.th6, self.lim[3, 0], self.lim[3, 1], tol)
+            if np.any(cut):
+                # the partition cut there too, its arcs classified at their middles (the
+                # rows whose elbow is out keep their one arc, the elbow's)
+                extra = limit_candidates(aff, gap, five_d=self.t.five_d[rows])
+                cands = np.concatenate([np.where(W > 0, S, np.nan), extra], axis=1)
+                S2, W2, M2 = partition(cands)
+                J2 = self._joints(br, M2, rows)
+                width = S2.shape[1]
+                # the old partition padded as partition() pads: zero-width arcs at the end
+                S = np.concatenate(
+                    [S, np.repeat(S[:, :1] + TWO_PI, width - S.shape[1], axis=1)], axis=1
+                )
+                W, J = _pad_axis(W, width, 1, 0.0), _pad_axis(J, width, 1, 0.0)
+                S = np.where(cut[:, None], S2, S)
+                W = np.where(cut[:, None], W2, W)
+                J = np.where(cut[:, None, None], J2, J)
             for k in range(7):
                 lo_k, hi_k = self.lim[k]
                 inside = _inside(J[..., k], lo_k, hi_k, tol)

@@ -46,6 +46,7 @@ from core.sector_kernel import (
     _rint,
     _wrap,
     _wrap_start,
+    gap_trig,
     limit_trig,
     partition_size,
     run_kernel,
@@ -535,6 +536,7 @@ def _finish_kernel(
     n_obs = obs_kind.shape[0]
     M = partition_size(obs_roots[0]) if N else 1
     cs = limit_trig(lim)
+    gcs = gap_trig(lim)
     # rows in chunks of FINISH_CHUNK with one set of scratch arrays per chunk (the serial
     # pass allocated 47 arrays per row, NUMBA_NRT_STATS)
     for chunk in _prange((N + FINISH_CHUNK - 1) // FINISH_CHUNK):
@@ -546,6 +548,9 @@ def _finish_kernel(
         widths = np.empty((2, M))
         m_e = np.empty(2, np.int64)
         sides = np.empty((2, M, 2, 2, 3), np.int8)
+        fscratch = np.empty((4, M + 12))  # the cut partition of _forbidden_row
+        fbits = np.empty((2, 12), np.int64)
+        fsides = np.empty((M + 13, 6), np.int8)
         cand = np.empty(8)
         score = np.empty(8)
         Jb = np.empty(n)
@@ -782,7 +787,25 @@ def _finish_kernel(
                         if wb > wbest:
                             wbest, report = wb, b
                 _forbidden_row(
-                    th6[i], lim, parts, widths, m_e, sides, report, flo[i], fhi[i], fcnt[i]
+                    coef[i],
+                    th6[i],
+                    lim,
+                    gcs,
+                    five[i],
+                    roll[i],
+                    prev3[i],
+                    prev7[i],
+                    parts,
+                    widths,
+                    m_e,
+                    sides,
+                    report,
+                    flo[i],
+                    fhi[i],
+                    fcnt[i],
+                    fscratch,
+                    fbits,
+                    fsides,
                 )
 
 

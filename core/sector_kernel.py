@@ -205,6 +205,45 @@ def limit_trig(lim: Any) -> Any:
 
 
 @_njit()
+def gap_trig(lim: Any) -> Any:
+    """cos, sin and angle (in [-pi, pi)) of the middle of each arm joint's forbidden gap,
+    ``(lo + hi) / 2 + pi``, where a joint past its limits changes from past the upper to
+    past the lower one (the nearer around the circle): ``(7, 3)``, NaN for a joint without
+    a gap (no root then)."""
+    cs = np.empty((lim.shape[0], 3))
+    for k in range(lim.shape[0]):
+        x = 0.5 * (lim[k, 0] + lim[k, 1]) + math.pi
+        gap = lim[k, 1] - lim[k, 0] < TWO_PI - 1e-12
+        cs[k, 0] = math.cos(x) if gap else math.nan
+        cs[k, 1] = math.sin(x) if gap else math.nan
+        cs[k, 2] = _wrap_start(x) if gap else math.nan
+    return cs
+
+
+@_njit()
+def _joint_roots(C: Any, k: int, cl: float, sl: float, buf: Any, m: int) -> int:
+    """The alphas where arm joint ``k`` (not the elbow, 3) is at the angle of cosine
+    ``cl`` and sine ``sl`` (a pitch joint also at minus it, a roll joint also at it plus
+    pi), appended to ``buf`` from ``m``; returns the new count. The equations of
+    :func:`_candidates`."""
+    if k == 1 or k == 5:
+        M0 = 0 if k == 1 else 3
+        return _add_roots(C[M0 + 1, 1, 1], C[M0 + 2, 1, 1], C[M0, 1, 1] - cl, buf, m)
+    if k == 0:
+        M0, ni, nj, di, dj, ds = 0, 2, 1, 0, 1, -1.0
+    elif k == 2:
+        M0, ni, nj, di, dj, ds = 0, 1, 2, 1, 0, 1.0
+    elif k == 4:
+        M0, ni, nj, di, dj, ds = 3, 2, 1, 0, 1, -1.0
+    else:
+        M0, ni, nj, di, dj, ds = 3, 1, 2, 1, 0, 1.0
+    a = C[M0 + 1, ni, nj] * cl - ds * C[M0 + 1, di, dj] * sl
+    b = C[M0 + 2, ni, nj] * cl - ds * C[M0 + 2, di, dj] * sl
+    c = C[M0, ni, nj] * cl - ds * C[M0, di, dj] * sl
+    return _add_roots(a, b, c, buf, m)
+
+
+@_njit()
 def _candidates(C: Any, cs: Any, five: bool, obs_roots: Any, buf: Any) -> int:
     """Sorted alpha roots of every joint limit (``cs`` from :func:`limit_trig`) and the
     obstacle roots into ``buf``; returns their number."""
@@ -536,9 +575,53 @@ def _branch_row(
 
 
 @_njit()
+def _sides_at(
+    C: Any,
+    alpha: float,
+    triples: int,
+    si: int,
+    wi: int,
+    five: bool,
+    roll: float,
+    pv3: float,
+    pv7: float,
+    lim: Any,
+    q: Any,
+    out: Any,
+) -> None:
+    """The limit sides (0 inside, 1 past the lower, 2 past the upper limit, as in
+    :func:`_branch_row`) at ``alpha`` of the shoulder triple of sign index ``si`` into
+    ``out[0:3]`` (if bit 0 of ``triples``) and of the wrist triple of ``wi`` into
+    ``out[3:6]`` (bit 1); ``q``: 7 numbers of room."""
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    if triples & 1:
+        a3, a5, p4, sing4 = _triple_base(C, 0, ca, sa)
+        _pair(a3, a5, sing4, pv3, C, 0, ca, sa, 1 if si == 0 else -1, p4, q, 0)
+    if triples & 2:
+        a7, a9, p8, sing8 = _triple_base(C, 3, ca, sa)
+        _pair(a7, a9, sing8, pv7, C, 3, ca, sa, 1 if wi == 0 else -1, p8, q, 4)
+        if five:
+            q[6] = _wrap(roll)
+    for t in range(2):
+        if triples & (1 << t):
+            for j in range(3):
+                jj = j + 4 * t
+                c = 0
+                if not _inside(q[jj], lim[jj, 0], lim[jj, 1]):
+                    c = 1 if _lower_side(q[jj], lim[jj, 0], lim[jj, 1]) else 2
+                out[3 * t + j] = c
+
+
+@_njit()
 def _forbidden_row(
+    C2: Any,
     th6: Any,
     lim: Any,
+    gcs: Any,
+    five: bool,
+    roll: float,
+    pv3: float,
+    pv7: float,
     parts: Any,
     widths_e: Any,
     m_e: Any,
@@ -547,10 +630,21 @@ def _forbidden_row(
     lo: Any,
     hi: Any,
     cnt: Any,
+    xs: Any,
+    xi: Any,
+    rsd: Any,
 ) -> None:
     """Joint-limit forbidden arcs of branch ``b`` of one target into ``lo, hi (14, R)`` and
     ``cnt (14,)`` (source ``2 k + side``), from the partition and limit sides that
-    :func:`_branch_row` recorded for that target."""
+    :func:`_branch_row` recorded for that target.
+
+    A joint past its limits changes side where it crosses the middle of its forbidden gap
+    (a roll joint limited to +-170 deg crosses 180 deg there, often near the middle of the
+    arc), which is no boundary of the partition: an arc where a joint is past a limit is
+    cut where that joint crosses the middle (roots from ``gcs``, :func:`gap_trig`; inside
+    such an arc every root of the joint is a crossing). The sides of its widest piece are
+    evaluated at that piece's middle, and flip at each cut from there. ``xs (4, M + 12)``,
+    ``xi (2, 12)`` and ``rsd (M + 13, 6)`` are scratch space."""
     sh, el, wr = _SIGNS[b, 0], _SIGNS[b, 1], _SIGNS[b, 2]
     e = 0 if el > 0 else 1
     t6 = _wrap(th6[e])
@@ -563,22 +657,105 @@ def _forbidden_row(
     buf, widths, side = parts[e], widths_e[e], sides[e]
     si = 0 if sh > 0 else 1
     wi = 0 if wr > 0 else 1
-    state = np.zeros((14, max(m, 1)), np.bool_)
-    used = np.zeros(14, np.bool_)
+    C = C2[e]
+    # the joints (bit 3 t + j: triple t, joint j of it) past a limit on some arc
+    mask = 0
     for k in range(m):
-        if widths[k] <= 0:
+        if widths[k] > 0:
+            for j in range(3):
+                if side[k, 0, si, j] > 0:
+                    mask |= 1 << j
+                if side[k, 1, wi, j] > 0:
+                    mask |= 1 << (3 + j)
+    # where those joints cross the middle of their gaps, on the partition's turn from
+    # buf[0], in order, with their bits
+    roots, rst, rwd = xs[0], xs[1], xs[2]
+    bits, cuts = xi[0], xi[1]
+    ne = 0
+    for bit in range(6):
+        if not mask & (1 << bit) or (bit == 5 and five):
             continue
+        if bit == 1 or bit == 4:
+            # a pitch lies in [0, pi] (sign +1) or [-pi, 0]: it crosses a middle outside
+            # that range (+-pi for symmetric limits) at no alpha
+            xm = gcs[1 if bit == 1 else 5, 2]
+            plus = (si if bit == 1 else wi) == 0
+            if not (0.0 < xm < math.pi if plus else -math.pi < xm < 0.0):
+                continue
+        kk = bit if bit < 3 else bit + 1
+        n0 = ne
+        ne = _joint_roots(C, kk, gcs[kk, 0], gcs[kk, 1], roots, ne)
+        for r in range(n0, ne):
+            bits[r] = bit
+            if roots[r] < buf[0]:
+                roots[r] += TWO_PI
+    for r in range(1, ne):
+        x, jb = roots[r], bits[r]
+        q = r - 1
+        while q >= 0 and roots[q] > x:
+            roots[q + 1], bits[q + 1] = roots[q], bits[q]
+            q -= 1
+        roots[q + 1], bits[q + 1] = x, jb
+    n = 0
+    p = 0
+    lab, qq = rsd[rsd.shape[0] - 1], xs[3]
+    for k in range(m):
+        w = widths[k]
+        if w <= 0:
+            continue
+        a0 = buf[k]
+        a1 = a0 + w
+        while p < ne and roots[p] <= a0:
+            p += 1
         for j in range(3):
-            c = side[k, 0, si, j]
-            if c > 0:
-                state[2 * j + c - 1, k] = True
-                used[2 * j + c - 1] = True
-            c = side[k, 1, wi, j]
-            if c > 0:
-                state[2 * (4 + j) + c - 1, k] = True
-                used[2 * (4 + j) + c - 1] = True
+            lab[j] = side[k, 0, si, j]
+            lab[3 + j] = side[k, 1, wi, j]
+        nc = 0
+        triples = 0  # those with a cut joint
+        r = p
+        while r < ne and roots[r] < a1:
+            if lab[bits[r]] > 0:
+                cuts[nc] = r
+                nc += 1
+                triples |= 1 if bits[r] < 3 else 2
+            r += 1
+        if nc:
+            # the sides of the widest piece, at its middle; then back to the first piece
+            best, bw, bx = 0, -1.0, a0
+            for c in range(nc + 1):
+                x0 = a0 if c == 0 else roots[cuts[c - 1]]
+                x1 = a1 if c == nc else roots[cuts[c]]
+                if x1 - x0 > bw:
+                    best, bw, bx = c, x1 - x0, x0
+            _sides_at(C, bx + bw / 2.0, triples, si, wi, five, roll, pv3, pv7, lim, qq, lab)
+            for c in range(best):
+                jb = bits[cuts[c]]
+                if lab[jb] > 0:
+                    lab[jb] = 3 - lab[jb]
+        start = a0
+        for c in range(nc + 1):
+            end = a1 if c == nc else roots[cuts[c]]
+            rst[n], rwd[n] = start, end - start
+            for j in range(6):
+                rsd[n, j] = lab[j]
+            n += 1
+            if c < nc:
+                jb = bits[cuts[c]]
+                if lab[jb] > 0:
+                    lab[jb] = 3 - lab[jb]
+                start = end
+    state = np.zeros((14, max(n, 1)), np.bool_)
+    used = np.zeros(14, np.bool_)
+    for k in range(n):
+        for t in range(2):
+            for j in range(3):
+                c = rsd[k, 3 * t + j]
+                if c > 0:
+                    s = 2 * (j + 4 * t) + c - 1
+                    state[s, k] = True
+                    used[s] = True
     for s in range(14):
-        cnt[s] = _runs(buf, widths, state[s], m, lo[s], hi[s]) if used[s] else 0
+        cnt[s] = _runs(rst, rwd, state[s], n, lo[s], hi[s]) if used[s] else 0
 
 
 @_njit()

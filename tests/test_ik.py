@@ -10,6 +10,7 @@ from core.errors import InputError
 from core.fk import fk
 from core.ik import (
     REACH_MARGIN,
+    _sub_circle,
     body_policy,
     position_tolerance,
     reach_angle,
@@ -931,3 +932,61 @@ def test_free_body_angles_reach_a_target_that_only_a_nearly_straight_arm_reaches
         ),
     )
     assert solve(chain, one)[0].status is IKStatus.OK
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_joint_limit_source_names_the_side_the_joint_is_past(monkeypatch, compiled):
+    """Inside an arc forbidden by joint:X:lower (upper), the reported branch's joint X is
+    past its lower (upper) limit, the nearer one around the circle. A roll joint that
+    crosses the middle of its forbidden gap inside one arc of the partition changes side
+    there: the arc was labelled whole by its middle (4.7 % of the samples of a reviewer's
+    check sat on the wrong side)."""
+    import core.ik as ik
+
+    monkeypatch.setattr(ik, "COMPILED", compiled)
+    chain = mrobot9()
+    g = arm_geometry(chain)
+    lim = ik._arm_limits(chain, g, ik.DEFAULT_WRIST_BEND)
+    rng = np.random.default_rng(12)
+    n = 300 if compiled else 100
+    q = rng.uniform(chain.limits[:, 0], chain.limits[:, 1], (n, 9))
+    T = fk(chain, q)
+    t = Targets.from_poses(T)
+    b = solve_batch(chain, t, trunk=q[:, 0], shoulder=q[:, 1])
+    names = chain.joint_names[2:]
+    R_sh, p_sh = shoulder_frame(g, q[:, 0], q[:, 1])
+    c = circle(g, R_sh, p_sh, T[:, :3, 3], T[:, :3, 1])
+    checked = wrong = 0
+    for i in np.flatnonzero(b.status == 0):
+        sh, el, wr = b.branch[i, 0].tolist()
+        for source, arcs in b.forbidden:
+            if not source.startswith("joint:") or source.count(":") != 2:
+                continue
+            _, name, side = source.split(":")
+            k = names.index(name)
+            if k == 3:
+                continue
+            for r in range(arcs.count[i]):
+                lo, hi = arcs.lo[i, r], arcs.hi[i, r]
+                a = lo + (hi - lo) * np.linspace(0.01, 0.99, 9)
+                s = solve_arm(
+                    g,
+                    _sub_circle(c, np.full(9, i)),
+                    a,
+                    R_sh[[i] * 9],
+                    T[[i] * 9, :3, :3],
+                    np.zeros(9, bool),
+                    np.zeros(9),
+                    shoulder=sh,
+                    elbow=el,
+                    wrist=wr,
+                )
+                x = s.q[:, k]
+                lo_k, hi_k = lim[k]
+                below = np.mod(lo_k - x, 2 * np.pi) <= np.mod(x - hi_k, 2 * np.pi)
+                out = ~((x >= lo_k - 1e-9) & (x <= hi_k + 1e-9))
+                assert out.all(), (i, source, lo, hi)
+                checked += 9
+                wrong += int(np.sum(below != (side == "lower")))
+    assert checked > 1000
+    assert wrong == 0, f"{wrong} of {checked}"

@@ -26,6 +26,30 @@ def _sources(message: str) -> tuple[str, set[str]]:
     return head, {_joint(x) for x in tail.rstrip(")").split(", ") if x}
 
 
+def _forbidden_by_joint(r) -> dict[str, list[tuple[float, float]]]:
+    out: dict[str, list[tuple[float, float]]] = {}
+    for s in r.alpha_forbidden:
+        out.setdefault(_joint(s.source), []).append((s.lo, s.hi))
+    return out
+
+
+_ALPHAS = np.linspace(-np.pi, np.pi, 3601)
+
+
+def _same_alphas(a: list[tuple[float, float]], b: list[tuple[float, float]]) -> None:
+    """Two lists of arcs cover the same alphas (a grid of them, but for those within
+    1e-7 of an end of either), and as much of the circle (to 1e-9)."""
+    assert abs(sum(h - lo for lo, h in a) - sum(h - lo for lo, h in b)) < 1e-9
+
+    def cover(arcs):
+        return np.any([np.mod(_ALPHAS - lo, 2 * np.pi) <= hi - lo for lo, hi in arcs], axis=0)
+
+    ends = np.array([e for arcs in (a, b) for arc in arcs for e in arc])
+    near = np.abs(np.mod(_ALPHAS[:, None] - ends[None, :] + np.pi, 2 * np.pi) - np.pi) < 1e-7
+    keep = ~near.any(axis=1)
+    assert np.array_equal(cover(a)[keep], cover(b)[keep])
+
+
 def _compare(a: ik.IKBatch, b: ik.IKBatch) -> None:
     assert np.array_equal(a.status, b.status)
     assert np.array_equal(a.count, b.count)
@@ -33,11 +57,12 @@ def _compare(a: ik.IKBatch, b: ik.IKBatch) -> None:
         assert len(x.alpha_feasible) == len(y.alpha_feasible)
         for p, r in zip(x.alpha_feasible, y.alpha_feasible, strict=True):
             assert np.allclose(p, r, atol=1e-9)
-        # the side (lower/upper) of an arc whose middle sits at +-pi is a rounding tie
-        fa = sorted((_joint(s.source), s.lo, s.hi) for s in x.alpha_forbidden)
-        fb = sorted((_joint(s.source), s.lo, s.hi) for s in y.alpha_forbidden)
-        assert [s for s, _, _ in fa] == [s for s, _, _ in fb]
-        assert np.allclose([v[1:] for v in fa], [v[1:] for v in fb], atol=1e-9)
+        # per joint, the same forbidden alphas (the side, lower or upper, of a piece that
+        # starts at +-pi, and whether it is written from -pi or from pi, are rounding ties)
+        fa, fb = _forbidden_by_joint(x), _forbidden_by_joint(y)
+        assert fa.keys() == fb.keys()
+        for joint in fa:
+            _same_alphas(fa[joint], fb[joint])
         for s1, s2 in zip(x.solutions, y.solutions, strict=True):
             # arcs of equal width to rounding may pick different centres: compare like with like
             if abs(s1.alpha - s2.alpha) < 1e-9 and s1.branch == s2.branch:
