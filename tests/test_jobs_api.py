@@ -71,6 +71,19 @@ def test_inline_robot_definition(api):
     assert r.status_code == 202 and r.json()["robot"] == "my_arm"
 
 
+def test_a_robot_without_the_closed_form_is_refused_at_submission(api):
+    """The experiments need the S-R-S arm: an inline robot that is not one is a 422 on
+    the robot field when the job is submitted (it was queued, and no run could start)."""
+    from tests.test_api_ik import _six_r_robot
+
+    before = api.get("/v1/jobs").json()
+    r = api.post("/v1/jobs", json=job_body(2, robot=_six_r_robot()))
+    assert r.status_code == 422, r.text
+    detail = r.json()["detail"][0]
+    assert detail["loc"] == ["body", "robot"] and "S-R-S" in detail["msg"]
+    assert api.get("/v1/jobs").json() == before  # nothing queued
+
+
 def test_experiment_limit_413(make_client):
     """More experiments than MROBOT_MAX_JOB_EXPERIMENTS is a 413 naming the limit."""
     client = make_client(embedded_worker=False, max_job_experiments=10)
