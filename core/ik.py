@@ -1086,15 +1086,7 @@ def reach_angle(
     (``m`` is :data:`REACH_MARGIN` of that range) are two arcs in closed form.
     """
     t0 = beta if joint == 0 else gamma
-
-    def dist2(t: float) -> Array:
-        tt = np.full_like(t0, t)
-        p = shoulder_frame(g, tt, gamma)[1] if joint == 0 else shoulder_frame(g, beta, tt)[1]
-        return np.einsum("ij,ij->i", wrist - p, wrist - p)
-
-    f0, f1, f2 = dist2(0.0), dist2(0.5 * np.pi), dist2(np.pi)
-    A, P = 0.5 * (f0 + f2), 0.5 * (f0 - f2)
-    R, phi = np.hypot(P, f1 - A), np.arctan2(f1 - A, P)
+    A, R, phi = _line_sinusoid(g, wrist, beta, gamma, joint)
     r_hi, r_lo = g.lu + g.lf, abs(g.lu - g.lf)
     m = REACH_MARGIN * (r_hi - r_lo)
     lo2, hi2 = (r_lo + m) ** 2, (r_hi - m) ** 2
