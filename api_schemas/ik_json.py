@@ -550,8 +550,9 @@ def ik_response_json(batch: IKBatch | KernelRows, provenance: bytes) -> bytes | 
     """The whole IK response, ``orjson.dumps({"results": orjson.Fragment(
     ik_results_json(batch)), "provenance": orjson.Fragment(provenance)})`` byte for byte,
     ``provenance`` being encoded JSON. A large batch is written straight into the buffer
-    that the memoryview returned holds: each copy of its tens of MB (into a ``bytes``,
-    then into the response) cost 10-20 ms here."""
+    that the memoryview returned holds, not copied into a ``bytes`` and then into the
+    response (20 000 targets, 18 MB: 51 ms against 55 ms with the two copies, in one
+    process; a copy into fresh memory took 10-20 ms)."""
     tail = _RESPONSE_MID + provenance + b"}"
     got = _results(batch, _RESPONSE_HEAD, tail)
     if isinstance(got, bytes):
