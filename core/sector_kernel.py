@@ -224,8 +224,7 @@ def gap_trig(lim: Any) -> Any:
 def _joint_roots(C: Any, k: int, cl: float, sl: float, buf: Any, m: int) -> int:
     """The alphas where arm joint ``k`` (not the elbow, 3) is at the angle of cosine
     ``cl`` and sine ``sl`` (a pitch joint also at minus it, a roll joint also at it plus
-    pi), appended to ``buf`` from ``m``; returns the new count. The equations of
-    :func:`_candidates`."""
+    pi), appended to ``buf`` from ``m``; returns the new count."""
     if k == 1 or k == 5:
         M0 = 0 if k == 1 else 3
         return _add_roots(C[M0 + 1, 1, 1], C[M0 + 2, 1, 1], C[M0, 1, 1] - cl, buf, m)
@@ -248,28 +247,11 @@ def _candidates(C: Any, cs: Any, five: bool, obs_roots: Any, buf: Any) -> int:
     """Sorted alpha roots of every joint limit (``cs`` from :func:`limit_trig`) and the
     obstacle roots into ``buf``; returns their number."""
     m = 0
-    for j in range(2):
-        m = _add_roots(C[1, 1, 1], C[2, 1, 1], C[0, 1, 1] - cs[1, j, 0], buf, m)
-    for j in range(2):
-        m = _add_roots(C[4, 1, 1], C[5, 1, 1], C[3, 1, 1] - cs[5, j, 0], buf, m)
-    # tangent joints: (limit row, base matrix, N entry, D entry, dsign)
-    for t in range(4):
-        if t == 0:
-            k, M0, ni, nj, di, dj, ds = 0, 0, 2, 1, 0, 1, -1.0
-        elif t == 1:
-            k, M0, ni, nj, di, dj, ds = 2, 0, 1, 2, 1, 0, 1.0
-        elif t == 2:
-            k, M0, ni, nj, di, dj, ds = 4, 3, 2, 1, 0, 1, -1.0
-        else:
-            k, M0, ni, nj, di, dj, ds = 6, 3, 1, 2, 1, 0, 1.0
-        if t == 3 and five:
+    for k in range(7):
+        if k == 3 or (k == 6 and five):  # the elbow: no alpha root; a 5-D hand roll: fixed
             continue
         for j in range(2):
-            cl, sl = cs[k, j, 0], cs[k, j, 1]
-            a = C[M0 + 1, ni, nj] * cl - ds * C[M0 + 1, di, dj] * sl
-            b = C[M0 + 2, ni, nj] * cl - ds * C[M0 + 2, di, dj] * sl
-            c = C[M0, ni, nj] * cl - ds * C[M0, di, dj] * sl
-            m = _add_roots(a, b, c, buf, m)
+            m = _joint_roots(C, k, cs[k, j, 0], cs[k, j, 1], buf, m)
     for o in range(obs_roots.shape[0]):
         for r in range(obs_roots.shape[1]):
             x = obs_roots[o, r]
