@@ -10,9 +10,8 @@ from typing import TYPE_CHECKING, Any, Literal
 from pydantic import BaseModel, Field
 
 from api_schemas.common import WireModel, validate_model
-from api_schemas.errors import FieldError, LimitError, input_field_error
-from api_schemas.robots import RobotDefinition, RobotRef, resolve_robot
-from core.arm import arm_geometry
+from api_schemas.errors import LimitError, input_field_error
+from api_schemas.robots import RobotDefinition, RobotRef, require_closed_form, resolve_robot
 from core.chain import Chain
 from core.errors import InputError
 
@@ -136,13 +135,7 @@ def parse_job_request(
     raw_robot = data.get("robot", "mrobot9") if isinstance(data, dict) else "mrobot9"
     robot: str | dict[str, Any] = raw_robot if isinstance(raw_robot, dict) else str(req.robot)
     chain = resolve_robot(req.robot, lookup)  # req.robot is the validated inline definition
-    if arm_geometry(chain) is None:
-        # refused here, not by the worker: a job no run of which can start
-        raise FieldError(
-            ("robot",),
-            f"experiments need the S-R-S arm (7 or 9 joints with the template's axes, as "
-            f"the presets mrobot7, mrobot9, justin9); '{chain.name}' is not one",
-        )
+    require_closed_form(chain, "experiments")  # here, not in a worker: no run could start
     try:
         scenario = ScenarioSpec.from_dict(req.scenario)
     except InputError as exc:

@@ -24,6 +24,7 @@ from api_schemas.common import (
     WireModel,
 )
 from api_schemas.errors import FieldError, Loc
+from core.arm import arm_geometry
 from core.chain import Chain, Joint, Link
 from core.errors import ChainError
 from core.se3 import matrix_from_quat, quat_from_matrix
@@ -39,6 +40,7 @@ __all__ = [
     "RobotSummary",
     "chain_from_definition",
     "chain_to_definition",
+    "require_closed_form",
     "resolve_robot",
 ]
 
@@ -314,3 +316,14 @@ def resolve_robot(
     if isinstance(robot, str):
         return lookup(robot)
     return chain_from_definition(robot, loc=loc)
+
+
+def require_closed_form(chain: Chain, what: str) -> None:
+    """Raise :class:`FieldError` on ``robot`` unless ``chain`` is the S-R-S arm whose
+    closed form ``what`` (e.g. "trajectories") needs."""
+    if arm_geometry(chain) is None:
+        raise FieldError(
+            ("robot",),
+            f"{what} need the S-R-S arm (7 or 9 joints with the template's axes, as the "
+            f"presets mrobot7, mrobot9, justin9); '{chain.name}' is not one",
+        )

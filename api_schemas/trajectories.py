@@ -23,8 +23,7 @@ from api_schemas.common import Angle, Provenance, WireModel, validate_model
 from api_schemas.errors import FieldError, LimitError, input_field_error
 from api_schemas.ik import PoseTarget, Target, Target5D, targets_from_models
 from api_schemas.obstacles import MAX_OBSTACLES, ObstacleModel, obstacles_to_core
-from api_schemas.robots import MAX_JOINTS, RobotRef
-from core.arm import arm_geometry
+from api_schemas.robots import MAX_JOINTS, RobotRef, require_closed_form
 from core.chain import Chain
 from core.errors import InputError
 from core.ik_types import Targets, hand_direction
@@ -232,12 +231,7 @@ def trajectory_call(req: TrajectoryRequest, chain: Chain, *, max_steps: int) -> 
         FieldError: the chain is not the S-R-S arm, a bad start vector, bad parameters.
         LimitError: more steps than ``max_steps``.
     """
-    if arm_geometry(chain) is None:
-        raise FieldError(
-            ("robot",),
-            f"trajectories need the S-R-S arm (7 or 9 joints with the template's axes, as "
-            f"the presets mrobot7, mrobot9, justin9); '{chain.name}' is not one",
-        )
+    require_closed_form(chain, "trajectories")
     if len(req.start) != chain.dof:
         raise FieldError(
             ("start",),
