@@ -8,8 +8,10 @@ input catalogue is what the service answers.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import re
+import shutil
 import socket
 import sys
 import time
@@ -365,6 +367,21 @@ def test_compose_containers_are_locked_down() -> None:
     assert "ports" not in services["redis"]
 
 
+def _seed_numba_cache(cache_dir: Path) -> None:
+    """Copy the kernels this checkout has compiled (numba's in-tree ``__pycache__``) to
+    where numba looks for them under ``NUMBA_CACHE_DIR`` (``<folder>_<sha1 of its path>``,
+    ``numba.core.caching._CacheLocator.get_suitable_cache_subpath``), so that the server
+    loads them instead of compiling everything again (2-3 minutes). The copies are under
+    the mapped /tmp like every file numba writes there; without them (another layout, a
+    cold checkout) the server compiles, slower and just as checked."""
+    for package in ("core", "api_schemas"):
+        source = REPO / package
+        target = cache_dir / f"{package}_{hashlib.sha1(str(source).encode()).hexdigest()}"
+        for entry in (source / "__pycache__").glob("*.nb[ic]"):
+            target.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(entry, target / entry.name)
+
+
 @pytest.mark.timeout(300)
 def test_image_env_writes_only_to_data_and_tmp(tmp_path: Path) -> None:
     """With the image's ENV (its /data and /tmp mapped to temporary folders), a job, its report
@@ -387,6 +404,7 @@ def test_image_env_writes_only_to_data_and_tmp(tmp_path: Path) -> None:
             value = str(data) + value[5:]
         env[key] = value
     assert env["MROBOT_DATA_DIR"] == str(data)
+    _seed_numba_cache(Path(env["NUMBA_CACHE_DIR"]))
     env.update(HOME=str(home), MROBOT_LOG_LEVEL="warning", MROBOT_JOB_WORKERS="1")
     port = free_port()
     proc = Proc(
