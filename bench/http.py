@@ -83,6 +83,39 @@ def server(workers: int) -> Iterator[str]:
         shutil.rmtree(data, ignore_errors=True)
 
 
+@contextmanager
+def bare_server(response: bytes) -> Iterator[str]:
+    """The same uvicorn (uvloop, httptools) serving ``bench/_bare.py``: an ASGI app that reads
+    the request body and answers ``response`` with no work in between (the wire's share of a
+    round trip); yields its base URL."""
+    port = free_port()
+    with tempfile.NamedTemporaryFile(suffix=".json") as f:
+        f.write(response)
+        f.flush()
+        cmd = [sys.executable, "-m", "uvicorn", "--app-dir", str(_HERE), "_bare:app"]
+        cmd += ["--port", str(port), "--loop", "uvloop", "--http", "httptools"]
+        env = {**os.environ, "MROBOT_BENCH_BARE_BODY": f.name}
+        proc = subprocess.Popen([*cmd, "--log-level", "warning"], env=env, cwd=ROOT)
+        url = f"http://127.0.0.1:{port}"
+        try:
+            deadline = time.monotonic() + 30
+            while True:
+                try:
+                    httpx.get(url, timeout=1)
+                    break
+                except httpx.TransportError:
+                    if time.monotonic() > deadline or proc.poll() is not None:
+                        raise RuntimeError("the bare server did not start") from None
+                    time.sleep(0.1)
+            yield url
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+
 _UNIT = {"us": 1e-3, "ms": 1.0, "s": 1e3}
 
 
@@ -188,6 +221,7 @@ def run_batch(url: str, n: int, repeats: int) -> dict:
             decodes.append(time.perf_counter() - t_http)
             https.append(t_http - t)
             size_in, size_out = len(body), len(content)
+            last = (body, content)
             if len(results) != n:
                 raise RuntimeError("wrong number of results")
             not_ok.append(sum(x["status"] != "ok" for x in results))
@@ -197,7 +231,25 @@ def run_batch(url: str, n: int, repeats: int) -> dict:
         "decode": statistics.median(decodes),
         "bytes_in": size_in,
         "bytes_out": size_out,
+        "last": last,
     }
+
+
+def time_round_trips(url: str, body: bytes, repeats: int, seconds: float) -> dict:
+    """Round trips [s] of one POST of ``body`` to ``url`` + /v1/ik: the median of ``repeats``
+    with httpx (every response byte read), and wrk's p50 over ``seconds`` on one connection
+    (None without wrk)."""
+    times = []
+    with httpx.Client(base_url=url, timeout=600) as c:
+        for _ in range(repeats):
+            t = time.perf_counter()
+            r = c.post("/v1/ik", content=body, headers={"content-type": "application/json"})
+            times.append(time.perf_counter() - t)
+            r.raise_for_status()
+    wrk = run_wrk(url, "/v1/ik", body, 1, seconds) if shutil.which("wrk") else None
+    if wrk is not None and wrk["errors"]:
+        raise RuntimeError(f"{wrk['errors']} non-2xx answers to the batch request")
+    return {"httpx": statistics.median(times), "wrk": None if wrk is None else wrk["p50"] / 1e3}
 
 
 def main() -> None:
@@ -234,6 +286,13 @@ def main() -> None:
             rows.append((c, _median_run([h for h, _ in runs]), _median_run([k for _, k in runs])))
             ratios.append(statistics.median(k["p50"] / h["p50"] for h, k in runs))
         batch = run_batch(url, args.batch, args.repeats) if args.batch else None
+        if batch:
+            # the same request again, its round trip timed by both clients
+            served = time_round_trips(url, batch["last"][0], args.repeats, max(5, args.duration))
+    if batch:
+        # the wire's share: the same request and response bytes through a bare app
+        with bare_server(batch["last"][1]) as bare_url:
+            bare = time_round_trips(bare_url, batch["last"][0], args.repeats, max(5, args.duration))
     tool = "wrk" if loader is run_wrk else "python client"
     print(
         f"\nmrobot HTTP benchmark ({tool}, {args.workers} uvicorn worker(s), loopback, "
@@ -267,6 +326,15 @@ def main() -> None:
             f"(median of {args.repeats} requests; targets not solved per request: "
             f"{batch['not_ok']}, though every target is the FK of a joint vector in the limits)"
         )
+        print(
+            f"\n| the last request again ({n} targets) | httpx round trip [s] | targets/s "
+            "| wrk p50, 1 connection [s] | targets/s |"
+        )
+        print("|---|---|---|---|---|")
+        for name, got in (("mrobot serve", served), ("bare app, same bytes, no work", bare)):
+            w = got["wrk"]
+            wrk_cells = "| n/a | n/a |" if w is None else f"| {w:.3f} | {n / w:.0f} |"
+            print(f"| {name} | {got['httpx']:.3f} | {n / got['httpx']:.0f} {wrk_cells}")
 
 
 if __name__ == "__main__":
