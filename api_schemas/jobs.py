@@ -12,6 +12,7 @@ from pydantic import BaseModel, Field
 from api_schemas.common import WireModel, validate_model
 from api_schemas.errors import LimitError, input_field_error
 from api_schemas.robots import RobotDefinition, RobotRef, require_closed_form, resolve_robot
+from api_schemas.trajectories import check_time_bounds
 from core.chain import Chain
 from core.errors import InputError
 
@@ -122,7 +123,7 @@ def parse_job_request(
         FieldError: a robot that is not of the S-R-S type (the experiments need its closed form).
     """
     from core.attractor import AttractorParams
-    from core.experiments import ScenarioSpec
+    from core.experiments import ScenarioSpec, start_configuration
 
     req = validate_model(JobRequest, data)
     if req.experiments > max_experiments:
@@ -138,12 +139,15 @@ def parse_job_request(
     require_closed_form(chain, "experiments")  # here, not in a worker: no run could start
     try:
         scenario = ScenarioSpec.from_dict(req.scenario)
+        # every run starts there: a start no branch reaches would fail them all
+        start_configuration(chain, scenario)
     except InputError as exc:
         raise input_field_error("scenario", exc) from None
     try:
         params = AttractorParams.from_dict(req.params)
     except InputError as exc:
         raise input_field_error("params", exc) from None
+    check_time_bounds(params)  # those of POST /v1/trajectories
     return JobSubmission(
         robot=robot,
         chain=chain,

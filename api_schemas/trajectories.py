@@ -42,6 +42,7 @@ __all__ = [
     "TrajectoryRequest",
     "TrajectoryResponse",
     "TrajectoryScene",
+    "check_time_bounds",
     "parse_trajectory_request",
     "target_pose",
     "trajectory_call",
@@ -213,6 +214,17 @@ def _params(req: TrajectoryRequest) -> AttractorParams:
         params = AttractorParams.from_dict(merged)
     except InputError as exc:
         raise input_field_error("params", exc) from None
+    check_time_bounds(params)
+    return params
+
+
+def check_time_bounds(params: AttractorParams) -> None:
+    """``params.dt`` within :data:`DT_RANGE` and ``params.max_duration`` within
+    (0, :data:`MAX_DURATION_LIMIT`]: the bounds of a trajectory, and of every run of a job.
+
+    Raises:
+        FieldError: on ``params.dt`` or ``params.max_duration``.
+    """
     lo, hi = DT_RANGE
     if not lo <= params.dt <= hi:
         raise FieldError(("params", "dt"), f"dt must be in [{lo:g}, {hi:g}] s, got {params.dt:g}")
@@ -221,7 +233,6 @@ def _params(req: TrajectoryRequest) -> AttractorParams:
             ("params", "max_duration"),
             f"max_duration must be in (0, {MAX_DURATION_LIMIT:g}] s, got {params.max_duration:g}",
         )
-    return params
 
 
 def trajectory_call(req: TrajectoryRequest, chain: Chain, *, max_steps: int) -> TrajectoryCall:

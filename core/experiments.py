@@ -124,7 +124,8 @@ class ScenarioSpec:
             target tool point.
         variant: ``"none"`` or ``"elbow"`` (adds a sphere at the target's elbow at alpha = 0).
         elbow_radius: radius range of the elbow sphere.
-        max_tries: draws per scenario before giving up (InputError: the ranges are too tight).
+        max_tries: draws per scenario, of targets and spheres together, before giving up
+            (InputError: the ranges are too tight).
     """
 
     start_position: tuple[float, float, float] = (0.55, 0.25, 0.20)
@@ -435,7 +436,8 @@ def make_scenario(
     """Draw one scenario of the family ``spec`` from ``rng`` (see the module docstring).
 
     Raises:
-        InputError: no acceptable scenario within ``spec.max_tries`` draws.
+        InputError: no acceptable scenario within ``spec.max_tries`` draws (each target
+            and each sphere drawn counts one).
     """
     start = start_configuration(chain, spec)
     g = arm_geometry(chain)
@@ -448,7 +450,9 @@ def make_scenario(
     p_sh = pts[0, 0]
     hand = R0[0, :, 1]
     rejected = 0
-    for _ in range(spec.max_tries):
+    draws = 0  # of targets and spheres alike: at most max_tries in all
+    while draws < spec.max_tries:
+        draws += 1
         xt = np.array(
             [
                 rng.uniform(*spec.target_x),
@@ -467,7 +471,8 @@ def make_scenario(
         n_sph = int(rng.integers(spec.spheres[0], spec.spheres[1] + 1))
         ok = True
         for j in range(n_sph):
-            for _ in range(spec.max_tries):
+            while draws < spec.max_tries:
+                draws += 1
                 R = float(rng.uniform(*spec.sphere_radius))
                 s = float(rng.uniform(*spec.sphere_s))
                 c = x0 + s * (xt - x0) + rng.normal(0.0, spec.sphere_sigma, 3)

@@ -85,6 +85,45 @@ def test_bad_scenario_input_is_an_input_error(field: str, kw: dict[str, object])
     assert e.value.field == field
 
 
+class _CountingRng:
+    """A generator that counts the numbers drawn from it."""
+
+    def __init__(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+        self.drawn = 0
+
+    def __getattr__(self, name: str) -> object:
+        method = getattr(self.rng, name)
+
+        def draw(*args: object, **kw: object) -> object:
+            self.drawn += 1
+            return method(*args, **kw)
+
+        return draw
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"sphere_clearance": 1.0},
+        {"sphere_radius": (1e300, 1e301)},
+        {"reach_min": 5, "reach_max": 6},
+    ],
+)
+def test_a_scenario_that_cannot_be_drawn_fails_within_max_tries_draws(
+    kw: dict[str, object],
+) -> None:
+    """Targets and spheres draw from one budget of max_tries: spheres that never fit give
+    up after max_tries draws in all, not max_tries for each target (which took minutes)."""
+    spec = ScenarioSpec(max_tries=40, **kw)  # type: ignore[arg-type]
+    rng = _CountingRng(0)
+    with pytest.raises(InputError, match="40 draws") as e:
+        make_scenario(mrobot9(), spec, rng, 0)  # type: ignore[arg-type]
+    assert e.value.field == "max_tries"
+    # a target is 3 numbers and a count, a sphere 3 calls: at most 4 per draw
+    assert 0 < rng.drawn <= 4 * 40
+
+
 def test_unknown_scenario_key() -> None:
     """An unknown key lists the valid ones."""
     with pytest.raises(InputError, match="valid"):

@@ -44,6 +44,15 @@ def test_submit_queued_with_location(api):
         ({"experiments": 3, "scenario": {"spheres": [3, 1]}}, ["body", "scenario", "spheres"]),
         ({"experiments": 3, "scenario": {"nope": 1}}, ["body", "scenario", "nope"]),
         ({"experiments": 3, "params": {"dt": -1.0}}, ["body", "params", "dt"]),
+        # the bounds of POST /v1/trajectories: each run is one
+        ({"experiments": 3, "params": {"dt": 1e308}}, ["body", "params", "dt"]),
+        ({"experiments": 3, "params": {"max_duration": 61}}, ["body", "params", "max_duration"]),
+        # a start that no branch reaches: every run would fail
+        ({"experiments": 3, "robot": "justin9"}, ["body", "scenario", "start_position"]),
+        (
+            {"experiments": 3, "scenario": {"start_position": [3, 3, 3]}},
+            ["body", "scenario", "start_position"],
+        ),
     ],
 )
 def test_submit_malformed_is_422(api, body, loc):
