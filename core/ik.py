@@ -884,9 +884,10 @@ def solve_batch_rows(
             b_run, g_run = beta.copy(), gamma.copy()
             b_run[i], g_run[i] = b1, g1
     cf = _ClosedForm(chain, g, targets, b_run, g_run, opts)
+    smooth = seeds is not None and max_joint_step is not None and al is None
     if rows and cf.kernels:
         first = cf.kernel_rows()
-        if not (free and first.out.n_bad):
+        if not first.out.n_bad or not (free or (smooth and STEP_MESSAGE in first.message)):
             return first
         batch = first.batch()
     else:
@@ -895,7 +896,184 @@ def solve_batch_rows(
         batch = _retry_body(
             chain, g, targets, beta, gamma, tr is None, sh is None, opts, batch, moved
         )
+    if smooth:
+        batch = _continue_smoothly(
+            chain, g, targets, opts, batch, free and tr is None, free and sh is None
+        )
     return batch
+
+
+STEP_MESSAGE = "no solution within max_joint_step of the seed: cannot continue smoothly"
+"""The message of a target whose only fault is that every solution at the chosen alpha is
+farther from the seed than ``max_joint_step``."""
+
+SMOOTH_OFFSETS = np.unique(
+    np.concatenate(
+        [
+            np.linspace(-np.pi, np.pi, 97)[:-1],
+            np.geomspace(1e-7, 0.5, 25),
+            -np.geomspace(1e-7, 0.5, 25),
+            [0.0],
+        ]
+    )
+)
+"""Offsets [rad] from the seed's alpha at which :func:`_continue_smoothly` first evaluates
+the joints: dense next to it (the alpha of a small step is close to the seed's), a grid
+over the rest of the circle."""
+
+SMOOTH_REFINE = 48
+"""Golden-section steps about the nearest of those samples (the bracket shrinks by 0.618
+each: from the samples' spacing to below 1e-9 rad)."""
+
+
+def _continue_smoothly(
+    chain: Chain,
+    g: ArmGeometry,
+    targets: Targets,
+    opts: _Options,
+    batch: IKBatch,
+    free_trunk: bool,
+    free_shoulder: bool,
+) -> IKBatch:
+    """The targets that failed only by ``max_joint_step`` (:data:`STEP_MESSAGE`), solved at
+    the alpha (and free body angles) whose solution is nearest the seed, when that one is
+    within the step.
+
+    The chosen alpha (the policy's: the seed's alpha for ``nearest``) can be far from the
+    seed in joint space although a small step reaches the target: next to a singularity
+    (shoulder or wrist pitch near 0, a nearly straight elbow) the joints turn fast with
+    alpha; and with free body angles held at the seed's, the arm alone may need a large
+    step where a small turn of the trunk or shoulder would do. Per branch, the L-infinity
+    distance to the seed is sampled over the branch's feasible arcs
+    (:data:`SMOOTH_OFFSETS`) and refined about the nearest sample, at the answer's body
+    angles and, where they are free, at those of a numerical solution from the seed. The
+    nearest is solved again with its alpha and body angles fixed (every check: FK, limits,
+    obstacles, the step) and kept where that solve is ok. An empty answer still means that
+    no solution within the step was found.
+    """
+    bad = np.flatnonzero([m == STEP_MESSAGE for m in batch.message])
+    if not bad.size or opts.seeds is None or opts.max_step is None:
+        return batch
+    step = opts.max_step
+    if g.body:
+        beta, gamma = batch.trunk[bad], batch.shoulder[bad]
+    else:
+        beta = gamma = np.zeros(bad.size)
+    C = 1
+    if g.body and (free_trunk or free_shoulder):
+        from core.ik_numeric import NumericIKOptions, solve_numeric
+
+        # a second try per target: the free body angles of the solution that damped least
+        # squares finds from the seed (one of the whole chain, near the seed)
+        num = solve_numeric(
+            chain,
+            targets.rows(bad),
+            seed=opts.seeds[bad],
+            options=NumericIKOptions(restarts=0, max_iter=SMOOTH_NUMERIC_ITER),
+        )
+        C = 2
+        beta = np.stack([beta, np.where(free_trunk & num.success, num.q[:, 0], beta)], 1)
+        gamma = np.stack([gamma, np.where(free_shoulder & num.success, num.q[:, 1], gamma)], 1)
+        beta, gamma = beta.ravel(), gamma.ravel()
+    rows = np.repeat(bad, C)
+    best_d = np.full(rows.size, np.inf)
+    best_a = np.zeros(rows.size)
+    for c0 in range(0, rows.size, SMOOTH_CHUNK_ROWS):
+        sl = slice(c0, min(rows.size, c0 + SMOOTH_CHUNK_ROWS))
+        best_d[sl], best_a[sl] = _nearest_alpha(
+            chain, g, targets.rows(rows[sl]), opts.rows(rows[sl]), beta[sl], gamma[sl]
+        )
+    if g.body:
+        seeds = opts.seeds[rows]
+        gap = np.maximum(np.abs(beta - seeds[:, 0]), np.abs(gamma - seeds[:, 1]))
+        best_d = np.maximum(best_d, gap)
+    pick = np.argmin(best_d.reshape(bad.size, C), axis=1) + C * np.arange(bad.size)
+    near = best_d[pick] <= step
+    if not np.any(near):
+        return batch
+    pick, idx = pick[near], bad[near]
+    sub = solve_batch_rows(
+        chain,
+        targets.rows(idx),
+        trunk=beta[pick] if g.body else None,
+        shoulder=gamma[pick] if g.body else None,
+        alpha=np.mod(best_a[pick] + np.pi, TWO_PI) - np.pi,
+        seed=opts.seeds[idx],
+        max_joint_step=step,
+        obstacles=opts.obstacles,
+        branches="all" if opts.branches == "all" else "best",
+        wrist_bend=opts.wrist_bend,
+        rows=False,
+    )
+    assert isinstance(sub, IKBatch)
+    good = np.flatnonzero(sub.status == 0)
+    if not good.size:
+        return batch
+    merged = batch.replace_rows([(idx[good], sub.take(good))])
+    return _canonical_sources(chain, opts.obstacles, merged)
+
+
+SMOOTH_NUMERIC_ITER = 50
+"""Iterations of the damped least squares from the seed in :func:`_continue_smoothly`."""
+
+SMOOTH_CHUNK_ROWS = 512
+"""Rows per search of :func:`_nearest_alpha` (its samples are (rows, 147, 7) joints)."""
+
+
+def _nearest_alpha(
+    chain: Chain, g: ArmGeometry, targets: Targets, opts: _Options, beta: Array, gamma: Array
+) -> tuple[Array, Array]:
+    """Per target, the smallest L-infinity distance of the arm joints to the seed's over
+    every branch's feasible alphas at the body angles ``beta``, ``gamma`` (inf where no
+    alpha is feasible), and that alpha [rad] (see :func:`_continue_smoothly`)."""
+    assert opts.seeds is not None
+    M = len(targets)
+    cf = _ClosedForm(chain, g, targets, beta, gamma, opts)
+    cf.prepare()
+    seeds = opts.seeds
+    a_seed, _ = (
+        alpha_of(g, seeds[:, 0], seeds[:, 1], seeds[:, g.arm_offset :])
+        if g.body
+        else (alpha_of(g, beta, gamma, seeds[:, g.arm_offset :]))
+    )
+    a_seed = np.where(np.isnan(a_seed), 0.0, a_seed)
+    arm_seed = seeds[:, g.arm_offset :]
+    best_d = np.full(M, np.inf)
+    best_a = np.zeros(M)
+
+    def dist(br: Branch, arcs: ArcSet, A: Array) -> Array:
+        J = cf._joints(br, A)  # (M, K, 7)
+        d = np.max(np.abs(J - arm_seed[:, None, :]), axis=-1)
+        d = np.where(np.isnan(d), np.inf, d)
+        return np.where(member(arcs.lo, arcs.hi, A), d, np.inf)
+
+    off = SMOOTH_OFFSETS
+    r = (math.sqrt(5.0) - 1.0) / 2.0
+    for br in ALL_BRANCHES:
+        _, arcs, _ = cf.branch_arcs(br)
+        if not np.any(arcs.count):
+            continue
+        d = dist(br, arcs, a_seed[:, None] + off[None, :])
+        k = np.argmin(d, axis=1)
+        # golden section between the nearest sample's neighbours
+        lo = a_seed + off[np.maximum(k - 1, 0)]
+        hi = a_seed + off[np.minimum(k + 1, off.size - 1)]
+        x = a_seed + off[k]
+        fx = d[np.arange(M), k]
+        for _ in range(SMOOTH_REFINE):
+            left = (x - lo) > (hi - x)
+            t = np.where(left, x - (1.0 - r) * (x - lo), x + (1.0 - r) * (hi - x))
+            ft = dist(br, arcs, t[:, None])[:, 0]
+            better = ft < fx
+            # the bracket keeps the better point inside
+            lo = np.where(better, np.where(left, lo, x), np.where(left, t, lo))
+            hi = np.where(better, np.where(left, x, hi), np.where(left, hi, t))
+            x = np.where(better, t, x)
+            fx = np.where(better, ft, fx)
+        take = fx < best_d
+        best_d = np.where(take, fx, best_d)
+        best_a = np.where(take, x, best_a)
+    return best_d, best_a
 
 
 @dataclass(frozen=True)
@@ -2070,7 +2248,7 @@ def _messages(
             else:
                 msg[i] = f"every alpha is forbidden{by}"
         elif step[j]:
-            msg[i] = "no solution within max_joint_step of the seed: cannot continue smoothly"
+            msg[i] = STEP_MESSAGE
         else:
             msg[i] = "no solution passed the forward-kinematics check"
     return msg

@@ -990,3 +990,37 @@ def test_a_joint_limit_source_names_the_side_the_joint_is_past(monkeypatch, comp
                 wrong += int(np.sum(below != (side == "lower")))
     assert checked > 1000
     assert wrong == 0, f"{wrong} of {checked}"
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("free", [False, True])
+def test_a_small_step_from_the_seed_is_found_within_max_joint_step(monkeypatch, compiled, free):
+    """The continuity contract: the target of a joint vector 0.01 rad (L-infinity) from the
+    seed is answered with a solution within max_joint_step = 0.05 of the seed, whatever the
+    alpha policy. At the policy's alpha the joints can be far from the seed next to a
+    singularity (61 of 600 such steps came back "cannot continue smoothly" for `nearest`
+    with the body angles fixed, 44 of 300 with them free): the service then looks for the
+    alpha (and free body angles) nearest the seed."""
+    import core.ik as ik
+
+    monkeypatch.setattr(ik, "COMPILED", compiled)
+    chain = mrobot9()
+    lim = chain.limits
+    rng = np.random.default_rng(91)
+    n = 300 if compiled else 100
+    q1 = rng.uniform(lim[:, 0] + 0.05, lim[:, 1] - 0.05, (n, 9))
+    q1[:, 7] = np.clip(q1[:, 7], -75 * D, 75 * D)  # inside the default wrist bend
+    q2 = q1 + rng.uniform(-0.01, 0.01, q1.shape)
+    t = Targets.from_poses(fk(chain, q2))
+    body = {} if free else {"trunk": q2[:, 0], "shoulder": q2[:, 1]}
+    for policy in ("nearest", "max_margin"):
+        b = solve_batch(
+            chain, t, seed=q1, max_joint_step=0.05, alpha_policy=policy, branches="all", **body
+        )
+        assert np.all(b.status == 0), [b.message[i] for i in np.flatnonzero(b.status)][:3]
+        for i, (r, q) in enumerate(zip(b.results(), q1, strict=True)):
+            assert r.solutions
+            for s in r.solutions:
+                assert np.abs(np.asarray(s.joints) - q).max() <= 0.05 + 1e-12
+                T = fk(chain, np.asarray(s.joints))
+                assert np.abs(T[:3, 3] - t.position[i]).max() <= 1e-9
