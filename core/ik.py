@@ -2396,10 +2396,9 @@ def _numeric(
     batch = solve_numeric(chain, targets, seed=seeds, rng=rng)
     out: list[IKResult] = []
     frames = None
+    starts = 0
     if obstacles:
-        from core.fk import link_frames
-
-        frames = link_frames(chain, batch.q)
+        batch, frames, starts = _numeric_clear(chain, targets, batch, obstacles, rng)
     for i in range(len(targets)):
         if not batch.success[i]:
             out.append(
@@ -2419,7 +2418,8 @@ def _numeric(
                     IKStatus.INFEASIBLE,
                     message="the solution found collides with "
                     + ", ".join(hit)
-                    + " (numerical IK has no redundancy sectors)",
+                    + f"; no clear one came from {starts} random starts"
+                    " (numerical IK has no redundancy sectors: a clear solution may exist)",
                     solver="numerical",
                 )
             )
@@ -2442,6 +2442,61 @@ def _numeric(
             continue
         out.append(IKResult(IKStatus.OK, (sol,), solver="numerical"))
     return out
+
+
+NUMERIC_CLEAR_STARTS = 16
+"""Random starts (within the limits) of numerical IK for a target whose solution collides."""
+
+
+def _numeric_clear(
+    chain: Chain,
+    targets: Targets,
+    batch: Any,
+    obstacles: Sequence[Obstacle],
+    rng: np.random.Generator | None,
+) -> tuple[Any, Array, int]:
+    """``batch`` (a :class:`~core.ik_numeric.NumericIKBatch`) with each converged solution
+    that collides replaced by the first clear one numerical IK finds from up to
+    :data:`NUMERIC_CLEAR_STARTS` random starts (drawn from ``rng``, which keeps the answer
+    reproducible); its link frames ``(N, links, 4, 4)``; and the starts tried."""
+    from dataclasses import replace as dc_replace
+
+    from core.fk import link_frames
+    from core.ik_numeric import NumericIKOptions, solve_numeric
+
+    gen = np.random.default_rng(0) if rng is None else rng
+    frames = link_frames(chain, batch.q)
+    hit = np.array(
+        [
+            bool(ok) and bool(_numeric_collisions(chain, f, obstacles))
+            for ok, f in zip(batch.success, frames, strict=True)
+        ]
+    )
+    q, pe, oe = batch.q.copy(), batch.position_error.copy(), batch.orientation_error.copy()
+    lo, hi = chain.limits[:, 0], chain.limits[:, 1]
+    starts = 0
+    while hit.any() and starts < NUMERIC_CLEAR_STARTS:
+        starts += 1
+        idx = np.flatnonzero(hit)
+        got = solve_numeric(
+            chain,
+            targets.rows(idx),
+            seed=gen.uniform(lo, hi, (idx.size, chain.dof)),
+            rng=gen,
+            options=NumericIKOptions(restarts=0),
+        )
+        fr = link_frames(chain, got.q)
+        for j, i in enumerate(idx.tolist()):
+            if got.success[j] and not _numeric_collisions(chain, fr[j], obstacles):
+                q[i], pe[i], oe[i], frames[i] = (
+                    got.q[j],
+                    got.position_error[j],
+                    got.orientation_error[j],
+                    fr[j],
+                )
+                hit[i] = False
+    out = dc_replace(batch, q=q, position_error=pe, orientation_error=oe)
+    return out, frames, starts
 
 
 def _numeric_collisions(chain: Chain, frames: Array, obstacles: Sequence[Obstacle]) -> list[str]:

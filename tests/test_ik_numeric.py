@@ -265,3 +265,45 @@ def test_invalid_options_raise_input_error() -> None:
     ):
         with pytest.raises(InputError):
             NumericIKOptions(**kwargs)
+
+
+def test_a_colliding_numerical_solution_is_replaced_by_a_clear_one_from_other_starts() -> None:
+    """Numerical IK ignores obstacles while it iterates; a target whose first solution hits
+    one was answered `infeasible` though a clear solution exists (8 of 30 targets of the
+    reviewer's scenes). Here each sphere sits on a link of the first solution and clear of
+    the joint vector the target came from: the answer is ok, clear and exact."""
+    from dataclasses import replace
+
+    from core.fk import link_frames
+    from core.ik import _numeric_collisions, solve
+    from core.obstacles import Sphere
+
+    base = mrobot9()
+    home = base.home.copy()
+    home[0, 3] += 1e-6  # off the closed-form template: numerical IK
+    chain = replace(base, name="m9num", home=home)
+    rng = np.random.default_rng(61)
+    lo, hi = chain.limits[:, 0], chain.limits[:, 1]
+    cases = []
+    for _ in range(200):
+        if len(cases) == 6:
+            break
+        q = rng.uniform(lo + 0.1, hi - 0.1)
+        t = Targets.from_poses(fk(chain, q[None]))
+        (first,) = solve(chain, t, wrist_bend=None)
+        assert first.solver == "numerical" and first.status.name == "OK"
+        F = link_frames(chain, np.asarray(first.solutions[0].joints)[None])[0]
+        # a sphere at the elbow of the first solution
+        sphere = Sphere(F[5, :3, 3], 0.04, id="e")
+        if _numeric_collisions(chain, link_frames(chain, q[None])[0], [sphere]):
+            continue
+        if not _numeric_collisions(chain, F, [sphere]):
+            continue
+        cases.append((t, sphere))
+    assert len(cases) == 6
+    for t, sphere in cases:
+        (r,) = solve(chain, t, obstacles=[sphere], wrist_bend=None)
+        assert r.status.name == "OK", r.message
+        qs = np.asarray(r.solutions[0].joints)
+        assert not _numeric_collisions(chain, link_frames(chain, qs[None])[0], [sphere])
+        assert np.abs(fk(chain, qs)[:3, 3] - t.position[0]).max() <= 1e-9
