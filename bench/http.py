@@ -50,6 +50,30 @@ def free_port() -> int:
 
 
 @contextmanager
+def _process(cmd: list[str], env: dict[str, str], ready: str, timeout: float) -> Iterator[None]:
+    """Run ``cmd`` until the block ends: it has started once ``GET ready`` answers 200."""
+    proc = subprocess.Popen(cmd, env=env, cwd=ROOT)
+    try:
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                if httpx.get(ready, timeout=1).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if time.monotonic() > deadline or proc.poll() is not None:
+                raise RuntimeError(f"{cmd[0]} did not become ready at {ready}")
+            time.sleep(0.1)
+        yield
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+@contextmanager
 def server(workers: int) -> Iterator[str]:
     """A running `mrobot serve --no-worker` on a free port; yields its base URL."""
     port = free_port()
@@ -59,27 +83,12 @@ def server(workers: int) -> Iterator[str]:
     data = tempfile.mkdtemp(prefix="mrobot-bench-")
     env = {**os.environ, "MROBOT_DATA_DIR": data, "MROBOT_LOG_LEVEL": "warning"}
     env.pop("MROBOT_API_TOKEN", None)
-    proc = subprocess.Popen(cmd, env=env, cwd=ROOT)
     url = f"http://127.0.0.1:{port}"
     try:
         # ready: the kernels are compiled (a cold numba cache takes a while)
-        deadline = time.monotonic() + 300
-        while True:
-            try:
-                if httpx.get(f"{url}/readyz", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            if time.monotonic() > deadline or proc.poll() is not None:
-                raise RuntimeError("mrobot serve did not become ready")
-            time.sleep(0.1)
-        yield url
+        with _process(cmd, env, f"{url}/readyz", 300):
+            yield url
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
         shutil.rmtree(data, ignore_errors=True)
 
 
@@ -95,25 +104,9 @@ def bare_server(response: bytes) -> Iterator[str]:
         cmd = [sys.executable, "-m", "uvicorn", "--app-dir", str(_HERE), "_bare:app"]
         cmd += ["--port", str(port), "--loop", "uvloop", "--http", "httptools"]
         env = {**os.environ, "MROBOT_BENCH_BARE_BODY": f.name}
-        proc = subprocess.Popen([*cmd, "--log-level", "warning"], env=env, cwd=ROOT)
         url = f"http://127.0.0.1:{port}"
-        try:
-            deadline = time.monotonic() + 30
-            while True:
-                try:
-                    httpx.get(url, timeout=1)
-                    break
-                except httpx.TransportError:
-                    if time.monotonic() > deadline or proc.poll() is not None:
-                        raise RuntimeError("the bare server did not start") from None
-                    time.sleep(0.1)
+        with _process([*cmd, "--log-level", "warning"], env, url, 30):
             yield url
-        finally:
-            proc.terminate()
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
 
 
 _UNIT = {"us": 1e-3, "ms": 1.0, "s": 1e3}
