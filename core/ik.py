@@ -985,7 +985,7 @@ def _continue_smoothly(
         )
     if g.body:
         seeds = opts.seeds[rows]
-        gap = np.maximum(np.abs(beta - seeds[:, 0]), np.abs(gamma - seeds[:, 1]))
+        gap = _linf(np.stack([beta, gamma], 1), seeds[:, :2])
         best_d = np.maximum(best_d, gap)
     pick = np.argmin(best_d.reshape(bad.size, C), axis=1) + C * np.arange(bad.size)
     near = best_d[pick] <= step
@@ -1031,11 +1031,8 @@ def _nearest_alpha(
     cf = _ClosedForm(chain, g, targets, beta, gamma, opts)
     cf.prepare()
     seeds = opts.seeds
-    a_seed, _ = (
-        alpha_of(g, seeds[:, 0], seeds[:, 1], seeds[:, g.arm_offset :])
-        if g.body
-        else (alpha_of(g, beta, gamma, seeds[:, g.arm_offset :]))
-    )
+    b0, g0 = (seeds[:, 0], seeds[:, 1]) if g.body else (beta, gamma)
+    a_seed, _ = alpha_of(g, b0, g0, seeds[:, g.arm_offset :])  # the seed's own alpha
     a_seed = np.where(np.isnan(a_seed), 0.0, a_seed)
     arm_seed = seeds[:, g.arm_offset :]
     best_d = np.full(M, np.inf)
@@ -1043,7 +1040,7 @@ def _nearest_alpha(
 
     def dist(br: Branch, arcs: ArcSet, A: Array) -> Array:
         J = cf._joints(br, A)  # (M, K, 7)
-        d = np.max(np.abs(J - arm_seed[:, None, :]), axis=-1)
+        d = _linf(J, arm_seed[:, None, :])  # the distance of max_joint_step
         d = np.where(np.isnan(d), np.inf, d)
         return np.where(member(arcs.lo, arcs.hi, A), d, np.inf)
 
@@ -2398,7 +2395,9 @@ def _numeric(
     frames = None
     starts = 0
     if obstacles:
-        batch, frames, starts = _numeric_clear(chain, targets, batch, obstacles, rng)
+        batch, frames, starts = _numeric_clear(
+            chain, targets, batch, obstacles, rng, seeds, max_step
+        )
     for i in range(len(targets)):
         if not batch.success[i]:
             out.append(
@@ -2454,11 +2453,14 @@ def _numeric_clear(
     batch: Any,
     obstacles: Sequence[Obstacle],
     rng: np.random.Generator | None,
+    seeds: Array | None,
+    max_step: float | None,
 ) -> tuple[Any, Array, int]:
     """``batch`` (a :class:`~core.ik_numeric.NumericIKBatch`) with each converged solution
     that collides replaced by the first clear one numerical IK finds from up to
     :data:`NUMERIC_CLEAR_STARTS` random starts (drawn from ``rng``, which keeps the answer
-    reproducible); its link frames ``(N, links, 4, 4)``; and the starts tried."""
+    reproducible; with ``seeds`` and ``max_step``, only one within the step replaces it);
+    its link frames ``(N, links, 4, 4)``; and the starts tried."""
     from dataclasses import replace as dc_replace
 
     from core.fk import link_frames
@@ -2487,7 +2489,8 @@ def _numeric_clear(
         )
         fr = link_frames(chain, got.q)
         for j, i in enumerate(idx.tolist()):
-            if got.success[j] and not _numeric_collisions(chain, fr[j], obstacles):
+            near = seeds is None or max_step is None or _linf(got.q[j], seeds[i]) <= max_step
+            if got.success[j] and near and not _numeric_collisions(chain, fr[j], obstacles):
                 q[i], pe[i], oe[i], frames[i] = (
                     got.q[j],
                     got.position_error[j],
