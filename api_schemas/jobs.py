@@ -139,8 +139,6 @@ def parse_job_request(
     require_closed_form(chain, "experiments")  # here, not in a worker: no run could start
     try:
         scenario = ScenarioSpec.from_dict(req.scenario)
-        # every run starts there: a start no branch reaches would fail them all
-        start_configuration(chain, scenario)
     except InputError as exc:
         raise input_field_error("scenario", exc) from None
     try:
@@ -148,6 +146,11 @@ def parse_job_request(
     except InputError as exc:
         raise input_field_error("params", exc) from None
     check_time_bounds(params)  # those of POST /v1/trajectories
+    try:
+        # every run starts there: a start no branch reaches would fail them all
+        start_configuration(chain, scenario)
+    except InputError as exc:
+        raise input_field_error("scenario", exc) from None
     return JobSubmission(
         robot=robot,
         chain=chain,

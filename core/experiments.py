@@ -278,11 +278,20 @@ class RunResult:
 
 
 _START_CACHE: dict[tuple[str, tuple[float, ...], float], Array] = {}
+_START_CACHE_SIZE = 64
+"""Start configurations kept (the oldest go first: the keys come from requests)."""
+
+
+def _body_start(lo: float, hi: float) -> float:
+    """A body angle of the start: 0 (spec 10.1), or the middle of a range without 0 (the
+    30 deg shoulder of ``justin9``)."""
+    return 0.0 if lo <= 0.0 <= hi else 0.5 * (lo + hi)
 
 
 def start_configuration(chain: Chain, spec: ScenarioSpec) -> Array:
     """Start joints ``(n,)``: IK of ``start_position`` (hand +x) at ``start_alpha`` with the
-    trunk and shoulder at 0, on the branch with the largest joint-limit margin.
+    trunk and shoulder at 0 (at the middle of a range that excludes 0), on the branch with
+    the largest joint-limit margin.
 
     Raises:
         InputError: the chain is not an S-R-S arm, or no branch is feasible there.
@@ -290,8 +299,10 @@ def start_configuration(chain: Chain, spec: ScenarioSpec) -> Array:
     key = (chain.content_hash(), tuple(spec.start_position), float(spec.start_alpha))
     if key in _START_CACHE:
         return _START_CACHE[key].copy()
-    if arm_geometry(chain) is None:
+    g = arm_geometry(chain)
+    if g is None:
         raise InputError(f"robot '{chain.name}' is not of the mrobot S-R-S type", field="robot")
+    body = [_body_start(*chain.limits[k]) for k in range(2)] if g.body else [0.0, 0.0]
     T = np.eye(4)
     T[:3, :3] = _R_HAND_X
     T[:3, 3] = spec.start_position
@@ -302,8 +313,8 @@ def start_configuration(chain: Chain, spec: ScenarioSpec) -> Array:
         st = solve_branch(
             chain,
             tg,
-            trunk=0.0,
-            shoulder=0.0,
+            trunk=body[0],
+            shoulder=body[1],
             alpha=spec.start_alpha,
             branch=(br.shoulder, br.elbow, br.wrist),
         )
@@ -319,6 +330,8 @@ def start_configuration(chain: Chain, spec: ScenarioSpec) -> Array:
             field="start_position",
             value=list(spec.start_position),
         )
+    if len(_START_CACHE) >= _START_CACHE_SIZE:
+        del _START_CACHE[next(iter(_START_CACHE))]
     _START_CACHE[key] = best.copy()
     return best
 

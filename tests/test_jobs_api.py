@@ -9,6 +9,7 @@ import io
 import time
 import uuid
 
+import numpy as np
 import pytest
 
 from jobs.finalize import finalize
@@ -60,6 +61,18 @@ def test_submit_malformed_is_422(api, body, loc):
     r = api.post("/v1/jobs", json=body)
     assert r.status_code == 422, r.text
     assert r.json()["detail"][0]["loc"] == loc
+
+
+def test_a_justin9_job_starts_with_the_shoulder_in_its_range(api):
+    """The start's shoulder is the middle of justin9's range (30 deg), not 0, which is
+    outside it: a start it reaches there is accepted and the run begins at 30 deg."""
+    from core.experiments import ScenarioSpec, start_configuration
+    from core.presets import justin9
+
+    q0 = start_configuration(justin9(), ScenarioSpec(start_alpha=0.5))
+    assert abs(q0[1] - np.deg2rad(30.0)) < 1e-12
+    body = {"experiments": 2, "robot": "justin9", "scenario": {"start_alpha": 0.5}}
+    assert api.post("/v1/jobs", json=body).status_code == 202
 
 
 def test_submit_bad_json_and_unknown_robot(api):
