@@ -124,8 +124,9 @@ class ScenarioSpec:
             target tool point.
         variant: ``"none"`` or ``"elbow"`` (adds a sphere at the target's elbow at alpha = 0).
         elbow_radius: radius range of the elbow sphere.
-        max_tries: draws per scenario, of targets and spheres together, before giving up
-            (InputError: the ranges are too tight).
+        max_tries: draws of the target per scenario, and of each sphere per target,
+            before giving up (InputError: the ranges are too tight); at most
+            ``DRAW_BUDGET * max_tries`` draws of targets and spheres together.
     """
 
     start_position: tuple[float, float, float] = (0.55, 0.25, 0.20)
@@ -443,14 +444,21 @@ def _norm3(x: Array) -> float:
     return math.sqrt(float(x.dot(x)))
 
 
+DRAW_BUDGET = 100
+"""Draws of targets and spheres together per scenario, in ``max_tries``: a target too close
+to the start for any sphere to fit costs max_tries sphere draws before the next target
+(the draws of a scenario, and so every seed's runs, are those of the earlier releases),
+and spheres that fit no target would cost max_tries squared (12 minutes at the default)."""
+
+
 def make_scenario(
     chain: Chain, spec: ScenarioSpec, rng: np.random.Generator, index: int
 ) -> Scenario:
     """Draw one scenario of the family ``spec`` from ``rng`` (see the module docstring).
 
     Raises:
-        InputError: no acceptable scenario within ``spec.max_tries`` draws (each target
-            and each sphere drawn counts one).
+        InputError: no acceptable scenario within ``spec.max_tries`` target draws, or
+            within :data:`DRAW_BUDGET` ``* spec.max_tries`` draws of targets and spheres.
     """
     start = start_configuration(chain, spec)
     g = arm_geometry(chain)
@@ -463,8 +471,11 @@ def make_scenario(
     p_sh = pts[0, 0]
     hand = R0[0, :, 1]
     rejected = 0
-    draws = 0  # of targets and spheres alike: at most max_tries in all
-    while draws < spec.max_tries:
+    draws = 0  # of targets and spheres alike: at most DRAW_BUDGET x max_tries in all
+    budget = DRAW_BUDGET * spec.max_tries
+    for _ in range(spec.max_tries):
+        if draws >= budget:
+            break
         draws += 1
         xt = np.array(
             [
@@ -484,7 +495,10 @@ def make_scenario(
         n_sph = int(rng.integers(spec.spheres[0], spec.spheres[1] + 1))
         ok = True
         for j in range(n_sph):
-            while draws < spec.max_tries:
+            placed = False
+            for _ in range(spec.max_tries):
+                if draws >= budget:
+                    break
                 draws += 1
                 R = float(rng.uniform(*spec.sphere_radius))
                 s = float(rng.uniform(*spec.sphere_s))
@@ -492,9 +506,10 @@ def make_scenario(
                 near = min(_norm3(c - x0), _norm3(c - xt))
                 if near >= R + spec.sphere_clearance:
                     obstacles.append(Sphere(c, R, id=f"s{j}"))
+                    placed = True
                     break
                 rejected += 1
-            else:
+            if not placed:
                 ok = False
                 break
         if not ok:
@@ -515,7 +530,9 @@ def make_scenario(
             index, start.copy(), T, tuple(obstacles), verdict == "feasible", rejected, verdict
         )
     raise InputError(
-        f"no acceptable scenario in {spec.max_tries} draws: the ranges are too tight",
+        f"no acceptable scenario in {spec.max_tries} draws"
+        + (f" ({draws} draws of targets and spheres)" if draws >= budget else "")
+        + ": the ranges are too tight",
         field="max_tries",
         value=spec.max_tries,
     )

@@ -9,6 +9,7 @@ from core.attractor import AttractorParams, simulate
 from core.errors import InputError
 from core.experiments import (
     CLASSES,
+    DRAW_BUDGET,
     RunResult,
     Scenario,
     ScenarioSpec,
@@ -110,18 +111,32 @@ class _CountingRng:
         {"reach_min": 5, "reach_max": 6},
     ],
 )
-def test_a_scenario_that_cannot_be_drawn_fails_within_max_tries_draws(
+def test_a_scenario_that_cannot_be_drawn_fails_within_its_draw_budget(
     kw: dict[str, object],
 ) -> None:
-    """Targets and spheres draw from one budget of max_tries: spheres that never fit give
-    up after max_tries draws in all, not max_tries for each target (which took minutes)."""
-    spec = ScenarioSpec(max_tries=40, **kw)  # type: ignore[arg-type]
+    """Spheres that fit no target gave each of max_tries targets max_tries draws per
+    sphere (max_tries squared: 12 minutes at the default); all draws of a scenario are now
+    at most DRAW_BUDGET x max_tries (here 40 000 against 160 000 of the old loops)."""
+    spec = ScenarioSpec(max_tries=400, **kw)  # type: ignore[arg-type]
     rng = _CountingRng(0)
-    with pytest.raises(InputError, match="40 draws") as e:
+    with pytest.raises(InputError, match="400 draws") as e:
         make_scenario(mrobot9(), spec, rng, 0)  # type: ignore[arg-type]
     assert e.value.field == "max_tries"
     # a target is 3 numbers and a count, a sphere 3 calls: at most 4 per draw
-    assert 0 < rng.drawn <= 4 * 40
+    assert 0 < rng.drawn <= 4 * DRAW_BUDGET * 400
+
+
+def test_the_draws_of_a_scenario_are_those_of_the_nested_loops() -> None:
+    """Within the budget the draws are those of the release before it (a target too close
+    to the start for a sphere costs max_tries sphere draws, then the next target is drawn),
+    so the scenarios of every seed stay the same. Pinned: the rejections of 40 scenarios of
+    a tight target box, where that happens, as the release before (010ab30) drew them."""
+    spec = ScenarioSpec(target_x=(0.5, 0.6), target_y=(0.2, 0.3), target_z=(0.15, 0.25))
+    rejected = [
+        make_scenario(mrobot9(), spec, np.random.default_rng(k), k).rejected for k in range(40)
+    ]
+    assert max(rejected) >= spec.max_tries  # some target had no room for a sphere
+    assert sum(rejected) == 209571
 
 
 def test_unknown_scenario_key() -> None:
