@@ -64,6 +64,7 @@ from core.arm import (
 )
 from core.chain import Chain
 from core.errors import InputError
+from core.fk import fk
 from core.ik_types import ALL_BRANCHES, Branch, IKResult, IKSolution, IKStatus, Sector, Targets
 from core.intervals import member, partition, runs, union
 from core.kernels import position_tolerance
@@ -884,7 +885,12 @@ def solve_batch_rows(
             b_run, g_run = beta.copy(), gamma.copy()
             b_run[i], g_run[i] = b1, g1
     cf = _ClosedForm(chain, g, targets, b_run, g_run, opts)
-    smooth = seeds is not None and max_joint_step is not None and al is None
+    smooth = (
+        seeds is not None
+        and max_joint_step is not None
+        and al is None
+        and alpha_policy == "nearest"
+    )
     if rows and cf.kernels:
         first = cf.kernel_rows()
         if not first.out.n_bad or not (free or (smooth and STEP_MESSAGE in first.message)):
@@ -917,8 +923,8 @@ SMOOTH_OFFSETS = np.unique(
         ]
     )
 )
-"""Offsets [rad] from the seed's alpha at which :func:`_continue_smoothly` first evaluates
-the joints: dense next to it (the alpha of a small step is close to the seed's), a grid
+"""Offsets [rad] (146) from the seed's alpha at which :func:`_continue_smoothly` first
+evaluates the joints: dense next to it (the alpha of a small step is close to the seed's), a grid
 over the rest of the circle."""
 
 SMOOTH_REFINE = 48
@@ -955,6 +961,9 @@ def _continue_smoothly(
     if not bad.size or opts.seeds is None or opts.max_step is None:
         return batch
     step = opts.max_step
+    bad = bad[_within_a_step(chain, targets.rows(bad), opts.seeds[bad], step)]
+    if not bad.size:
+        return batch
     if g.body:
         beta, gamma = batch.trunk[bad], batch.shoulder[bad]
     else:
@@ -964,17 +973,23 @@ def _continue_smoothly(
         from core.ik_numeric import NumericIKOptions, solve_numeric
 
         # a second try per target: the free body angles of the solution that damped least
-        # squares finds from the seed (one of the whole chain, near the seed)
+        # squares finds from the seed (one of the whole chain, near the seed; a fixed body
+        # angle held)
+        hold = np.full((bad.size, chain.dof), np.nan)
+        if not free_trunk:
+            hold[:, 0] = beta
+        if not free_shoulder:
+            hold[:, 1] = gamma
         num = solve_numeric(
             chain,
             targets.rows(bad),
             seed=opts.seeds[bad],
             options=NumericIKOptions(restarts=0, max_iter=SMOOTH_NUMERIC_ITER),
+            hold=hold,
         )
         C = 2
-        beta = np.stack([beta, np.where(free_trunk & num.success, num.q[:, 0], beta)], 1)
-        gamma = np.stack([gamma, np.where(free_shoulder & num.success, num.q[:, 1], gamma)], 1)
-        beta, gamma = beta.ravel(), gamma.ravel()
+        beta = np.stack([beta, np.where(num.success, num.q[:, 0], beta)], 1).ravel()
+        gamma = np.stack([gamma, np.where(num.success, num.q[:, 1], gamma)], 1).ravel()
     rows = np.repeat(bad, C)
     best_d = np.full(rows.size, np.inf)
     best_a = np.zeros(rows.size)
@@ -1013,11 +1028,31 @@ def _continue_smoothly(
     return _canonical_sources(chain, opts.obstacles, merged)
 
 
+def _within_a_step(chain: Chain, targets: Targets, seeds: Array, step: float) -> NDArray[np.bool_]:
+    """Whether each target may lie within ``step`` (L-infinity, every joint revolute) of the
+    seed's tool pose: turning joint k by at most ``step`` moves the tool by at most ``step``
+    times its largest distance from the joint (the sum of the fixed distances from joint k's
+    point through the later joints' points to the tool) and turns it by at most ``step``. A
+    target farther than the sum over the joints cannot be reached within the step."""
+    pts = [j.point for j in chain.joints] + [chain.home[:3, 3]]
+    gaps = np.linalg.norm(np.diff(np.array(pts), axis=0), axis=1)
+    lever = float(np.sum(np.cumsum(gaps[::-1])))  # sum over k of gaps[k:].sum()
+    T = fk(chain, seeds)
+    slack = 1e-9
+    near = row_norms(T[:, :3, 3] - targets.position) <= step * lever + slack
+    turn = np.where(
+        targets.five_d,
+        np.arccos(np.clip(np.einsum("ni,ni->n", T[:, :3, 1], targets.hand), -1.0, 1.0)),
+        rotation_angle(np.einsum("nji,njk->nik", T[:, :3, :3], targets.rotation)),
+    )
+    return near & (turn <= step * chain.dof + slack)
+
+
 SMOOTH_NUMERIC_ITER = 50
 """Iterations of the damped least squares from the seed in :func:`_continue_smoothly`."""
 
 SMOOTH_CHUNK_ROWS = 512
-"""Rows per search of :func:`_nearest_alpha` (its samples are (rows, 147, 7) joints)."""
+"""Rows per search of :func:`_nearest_alpha` (its samples are (rows, 146, 7) joints)."""
 
 
 def _nearest_alpha(
@@ -2394,6 +2429,7 @@ def _numeric(
     out: list[IKResult] = []
     frames = None
     starts = 0
+    near_step = seeds is not None and max_step is not None
     if obstacles:
         batch, frames, starts = _numeric_clear(
             chain, targets, batch, obstacles, rng, seeds, max_step
@@ -2417,7 +2453,8 @@ def _numeric(
                     IKStatus.INFEASIBLE,
                     message="the solution found collides with "
                     + ", ".join(hit)
-                    + f"; no clear one came from {starts} random starts"
+                    + f"; no clear one{' within max_joint_step' if near_step else ''}"
+                    f" came from {starts} random starts"
                     " (numerical IK has no redundancy sectors: a clear solution may exist)",
                     solver="numerical",
                 )
@@ -2446,6 +2483,10 @@ def _numeric(
 NUMERIC_CLEAR_STARTS = 16
 """Random starts (within the limits) of numerical IK for a target whose solution collides."""
 
+NUMERIC_CLEAR_NEAR = 0.5
+"""Half-width [rad] / [m] of the box about the seed of the first half of those starts
+(without ``max_joint_step``; with it, every start lies within the step of the seed)."""
+
 
 def _numeric_clear(
     chain: Chain,
@@ -2459,7 +2500,8 @@ def _numeric_clear(
     """``batch`` (a :class:`~core.ik_numeric.NumericIKBatch`) with each converged solution
     that collides replaced by the first clear one numerical IK finds from up to
     :data:`NUMERIC_CLEAR_STARTS` random starts (drawn from ``rng``, which keeps the answer
-    reproducible; with ``seeds`` and ``max_step``, only one within the step replaces it);
+    reproducible; with ``seeds``, near them, and with ``max_step`` too, within the step of
+    the seed, where only a solution within the step replaces it);
     its link frames ``(N, links, 4, 4)``; and the starts tried."""
     from dataclasses import replace as dc_replace
 
@@ -2480,12 +2522,15 @@ def _numeric_clear(
     while hit.any() and starts < NUMERIC_CLEAR_STARTS:
         starts += 1
         idx = np.flatnonzero(hit)
+        start = gen.uniform(lo, hi, (idx.size, chain.dof))
+        if seeds is not None and (max_step is not None or starts <= NUMERIC_CLEAR_STARTS // 2):
+            # near the seed: within the step when one is given, else the first half of
+            # the starts within NUMERIC_CLEAR_NEAR of it
+            w = NUMERIC_CLEAR_NEAR if max_step is None else max_step
+            off = gen.uniform(-w, w, (idx.size, chain.dof))
+            start = np.clip(seeds[idx] + off, lo, hi)
         got = solve_numeric(
-            chain,
-            targets.rows(idx),
-            seed=gen.uniform(lo, hi, (idx.size, chain.dof)),
-            rng=gen,
-            options=NumericIKOptions(restarts=0),
+            chain, targets.rows(idx), seed=start, rng=gen, options=NumericIKOptions(restarts=0)
         )
         fr = link_frames(chain, got.q)
         for j, i in enumerate(idx.tolist()):

@@ -300,6 +300,7 @@ def solve_numeric(
     posture: ArrayLike | None = None,
     rng: np.random.Generator | None = None,
     options: NumericIKOptions | None = None,
+    hold: ArrayLike | None = None,
 ) -> NumericIKBatch:
     """Numerical IK for a batch of 6-D and 5-D targets on any chain.
 
@@ -315,6 +316,8 @@ def solve_numeric(
         rng: the only source of restart configurations (uniform within the limits);
             ``None`` uses ``np.random.default_rng(0)``, so results are deterministic.
         options: solver settings (defaults of :class:`NumericIKOptions`).
+        hold: ``(N, n)`` joint values kept fixed, NaN for the joints that move (a held
+            value outside a joint's limits is clipped into them).
 
     Returns:
         The joint solutions and their errors, one row per target.
@@ -334,10 +337,19 @@ def solve_numeric(
     lo, hi = chain.limits[:, 0], chain.limits[:, 1]
     wrappable = chain.revolute & (hi - lo <= 2.0 * np.pi)
     centre = 0.5 * (lo + hi)
+    if hold is not None:
+        held = np.asarray(hold, dtype=np.float64)
+        if held.shape != (N, n):
+            raise InputError(f"hold must be ({N}, {n}), got {held.shape}", field="hold")
+        held = np.clip(held, lo, hi)
+        lo = np.where(np.isnan(held), lo, held)  # (N, n): a held joint's range is its value
+        hi = np.where(np.isnan(held), hi, held)
+    else:
+        lo, hi = np.broadcast_to(lo, (N, n)), np.broadcast_to(hi, (N, n))
     seed_rows = _joint_rows(chain, seed, N, "seed")
     posture_rows = _joint_rows(chain, posture, N, "posture")
     if seed_rows is None:
-        q = np.broadcast_to(centre, (N, n)).copy()
+        q = _project(np.broadcast_to(centre, (N, n)).copy(), lo, hi, wrappable)
     else:
         q = _project(seed_rows, lo, hi, wrappable)
     if posture_rows is None:
@@ -369,7 +381,7 @@ def solve_numeric(
         active = active[~done & ~(stalled & (restarts_left[active] <= 0))]
         if restart.size:
             restarts_left[restart] -= 1
-            q[restart] = rng.uniform(lo, hi, size=(restart.size, n))
+            q[restart] = rng.uniform(lo[restart], hi[restart])
             pt, Rt, Jr = _pose_jacobian(chain, q[restart])
             e[restart], J[restart], pe[restart], oe[restart] = _task(goal, restart, pt, Rt, Jr)
             cost[restart] = np.einsum("mi,mi->m", e[restart], e[restart])
@@ -386,7 +398,8 @@ def solve_numeric(
         lam = mu[active] * ca + opt.damping_floor
         eps = max(opt.damping_floor, 1e-12)
         dq = _dls_step(Ja, ea, lam, z, eps)
-        locked = ((qa <= lo + _AT_LIMIT) & (dq < 0)) | ((qa >= hi - _AT_LIMIT) & (dq > 0))
+        la, ha = lo[active], hi[active]
+        locked = ((qa <= la + _AT_LIMIT) & (dq < 0)) | ((qa >= ha - _AT_LIMIT) & (dq > 0))
         relock = np.flatnonzero(locked.any(axis=1))
         if relock.size:
             keep = ~locked[relock]
@@ -395,7 +408,7 @@ def solve_numeric(
             )
         biggest = np.abs(dq).max(axis=1)
         dq *= np.minimum(1.0, opt.max_step / np.maximum(biggest, 1e-300))[:, None]
-        q_try = _project(qa + dq, lo, hi, wrappable)
+        q_try = _project(qa + dq, la, ha, wrappable)
 
         pt, Rt, Jt = _pose_jacobian(chain, q_try)
         e_t, J_t, pe_t, oe_t = _task(goal, active, pt, Rt, Jt)

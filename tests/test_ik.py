@@ -993,14 +993,14 @@ def test_a_joint_limit_source_names_the_side_the_joint_is_past(monkeypatch, comp
 
 
 @pytest.mark.parametrize("compiled", [True, False])
-@pytest.mark.parametrize("free", [False, True])
+@pytest.mark.parametrize("free", ["none", "both", "trunk", "shoulder"])
 def test_a_small_step_from_the_seed_is_found_within_max_joint_step(monkeypatch, compiled, free):
-    """The continuity contract: the target of a joint vector 0.01 rad (L-infinity) from the
-    seed is answered with a solution within max_joint_step = 0.05 of the seed, whatever the
-    alpha policy. At the policy's alpha the joints can be far from the seed next to a
-    singularity (61 of 600 such steps came back "cannot continue smoothly" for `nearest`
-    with the body angles fixed, 44 of 300 with them free): the service then looks for the
-    alpha (and free body angles) nearest the seed."""
+    """The continuity contract of `nearest`: the target of a joint vector 0.01 rad
+    (L-infinity) from the seed is answered with a solution within max_joint_step = 0.05 of
+    the seed. At the seed's alpha the joints can be far from the seed next to a singularity
+    (61 of 600 such steps came back "cannot continue smoothly" with the body angles fixed,
+    44 of 300 with them free; with one free, a search that moved the fixed one missed 8 of
+    30): the service then looks for the alpha (and free body angles) nearest the seed."""
     import core.ik as ik
 
     monkeypatch.setattr(ik, "COMPILED", compiled)
@@ -1012,10 +1012,16 @@ def test_a_small_step_from_the_seed_is_found_within_max_joint_step(monkeypatch, 
     q1[:, 7] = np.clip(q1[:, 7], -75 * D, 75 * D)  # inside the default wrist bend
     q2 = q1 + rng.uniform(-0.01, 0.01, q1.shape)
     t = Targets.from_poses(fk(chain, q2))
-    body = {} if free else {"trunk": q2[:, 0], "shoulder": q2[:, 1]}
-    for policy in ("nearest", "max_margin"):
+    body = {k: q2[:, j] for j, k in enumerate(("trunk", "shoulder")) if free not in (k, "both")}
+    for branches in ("all", "best"):
         b = solve_batch(
-            chain, t, seed=q1, max_joint_step=0.05, alpha_policy=policy, branches="all", **body
+            chain,
+            t,
+            seed=q1,
+            max_joint_step=0.05,
+            alpha_policy="nearest",
+            branches=branches,
+            **body,
         )
         assert np.all(b.status == 0), [b.message[i] for i in np.flatnonzero(b.status)][:3]
         for i, (r, q) in enumerate(zip(b.results(), q1, strict=True)):

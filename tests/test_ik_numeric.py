@@ -307,3 +307,24 @@ def test_a_colliding_numerical_solution_is_replaced_by_a_clear_one_from_other_st
         qs = np.asarray(r.solutions[0].joints)
         assert not _numeric_collisions(chain, link_frames(chain, qs[None])[0], [sphere])
         assert np.abs(fk(chain, qs)[:3, 3] - t.position[0]).max() <= 1e-9
+
+
+def test_held_joints_keep_their_values() -> None:
+    """``hold`` keeps the given joints at their values (per row) while the others solve:
+    targets made with those values are solved exactly, the held joints untouched."""
+    chain = mrobot9()
+    rng = np.random.default_rng(4)
+    lo, hi = chain.limits[:, 0], chain.limits[:, 1]
+    q = rng.uniform(lo + 0.1, hi - 0.1, (40, 9))
+    t = Targets.from_poses(fk(chain, q))
+    hold = np.full_like(q, np.nan)
+    hold[:20, 0] = q[:20, 0]  # the trunk of half the rows, the shoulder of the others
+    hold[20:, 1] = q[20:, 1]
+    start = np.clip(q + rng.uniform(-0.2, 0.2, q.shape), lo, hi)
+    got = solve_numeric(chain, t, seed=start, hold=hold, rng=np.random.default_rng(0))
+    assert got.success.all()
+    assert np.array_equal(got.q[:20, 0], q[:20, 0]) and np.array_equal(got.q[20:, 1], q[20:, 1])
+    free = solve_numeric(chain, t, seed=start, rng=np.random.default_rng(0))
+    assert not np.array_equal(free.q[:20, 0], q[:20, 0])  # unheld, the trunk moves
+    with pytest.raises(InputError):
+        solve_numeric(chain, t, hold=hold[:3])
