@@ -126,7 +126,8 @@ class ScenarioSpec:
         elbow_radius: radius range of the elbow sphere.
         max_tries: draws of the target per scenario, and of each sphere per target,
             before giving up (InputError: the ranges are too tight); at most
-            ``DRAW_BUDGET * max_tries`` draws of targets and spheres together.
+            ``DRAW_BUDGET * max_tries`` draws of targets and spheres together (at most
+            ``MAX_DRAWS``).
     """
 
     start_position: tuple[float, float, float] = (0.55, 0.25, 0.20)
@@ -445,10 +446,14 @@ def _norm3(x: Array) -> float:
 
 
 DRAW_BUDGET = 100
-"""Draws of targets and spheres together per scenario, in ``max_tries``: a target too close
-to the start for any sphere to fit costs max_tries sphere draws before the next target
-(the draws of a scenario, and so every seed's runs, are those of the earlier releases),
-and spheres that fit no target would cost max_tries squared (12 minutes at the default)."""
+"""Draws of targets and spheres together per scenario, in ``max_tries`` (at most
+:data:`MAX_DRAWS`, at least ``max_tries``): a target too close to the start for any sphere
+to fit costs max_tries sphere draws before the next target (the draws of a scenario, and so
+every seed's runs, are those of the earlier releases), and spheres that fit no target would
+cost max_tries squared (12 minutes at the default)."""
+
+MAX_DRAWS = 2_000_000
+"""The most draws of one scenario whatever ``max_tries`` (about 13 s at 6 us a draw)."""
 
 
 def make_scenario(
@@ -472,7 +477,7 @@ def make_scenario(
     hand = R0[0, :, 1]
     rejected = 0
     draws = 0  # of targets and spheres alike: at most DRAW_BUDGET x max_tries in all
-    budget = DRAW_BUDGET * spec.max_tries
+    budget = max(spec.max_tries, min(DRAW_BUDGET * spec.max_tries, MAX_DRAWS))
     for _ in range(spec.max_tries):
         if draws >= budget:
             break
@@ -530,8 +535,12 @@ def make_scenario(
             index, start.copy(), T, tuple(obstacles), verdict == "feasible", rejected, verdict
         )
     raise InputError(
-        f"no acceptable scenario in {spec.max_tries} draws"
-        + (f" ({draws} draws of targets and spheres)" if draws >= budget else "")
+        (
+            f"no acceptable scenario in {draws} draws of targets and spheres (the most for"
+            f" max_tries {spec.max_tries})"
+            if draws >= budget
+            else f"no acceptable scenario in {spec.max_tries} draws"
+        )
         + ": the ranges are too tight",
         field="max_tries",
         value=spec.max_tries,

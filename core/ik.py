@@ -972,24 +972,28 @@ def _continue_smoothly(
     if g.body and (free_trunk or free_shoulder):
         from core.ik_numeric import NumericIKOptions, solve_numeric
 
-        # a second try per target: the free body angles of the solution that damped least
-        # squares finds from the seed (one of the whole chain, near the seed; a fixed body
-        # angle held)
-        hold = np.full((bad.size, chain.dof), np.nan)
-        if not free_trunk:
-            hold[:, 0] = beta
-        if not free_shoulder:
-            hold[:, 1] = gamma
-        num = solve_numeric(
-            chain,
-            targets.rows(bad),
-            seed=opts.seeds[bad],
-            options=NumericIKOptions(restarts=0, max_iter=SMOOTH_NUMERIC_ITER),
-            hold=hold,
-        )
-        C = 2
-        beta = np.stack([beta, np.where(num.success, num.q[:, 0], beta)], 1).ravel()
-        gamma = np.stack([gamma, np.where(num.success, num.q[:, 1], gamma)], 1).ravel()
+        # more tries per target: the free body angles of the solution that damped least
+        # squares finds from the seed (one of the whole chain, near the seed), and with a
+        # body angle fixed, of one that holds it there
+        holds: list[Array | None] = [None]  # with one body angle fixed, a second holds it
+        if not (free_trunk and free_shoulder):
+            held = np.full((bad.size, chain.dof), np.nan)
+            held[:, 0 if not free_trunk else 1] = beta if not free_trunk else gamma
+            holds.append(held)
+        bs, gs = [beta], [gamma]
+        for hold in holds:
+            num = solve_numeric(
+                chain,
+                targets.rows(bad),
+                seed=opts.seeds[bad],
+                options=NumericIKOptions(restarts=0, max_iter=SMOOTH_NUMERIC_ITER),
+                hold=hold,
+            )
+            # the free angles of its solution; a fixed one stays as given
+            bs.append(np.where(num.success & free_trunk, num.q[:, 0], beta))
+            gs.append(np.where(num.success & free_shoulder, num.q[:, 1], gamma))
+        C = len(bs)
+        beta, gamma = np.stack(bs, 1).ravel(), np.stack(gs, 1).ravel()
     rows = np.repeat(bad, C)
     best_d = np.full(rows.size, np.inf)
     best_a = np.zeros(rows.size)
@@ -1038,7 +1042,7 @@ def _within_a_step(chain: Chain, targets: Targets, seeds: Array, step: float) ->
     gaps = np.linalg.norm(np.diff(np.array(pts), axis=0), axis=1)
     lever = float(np.sum(np.cumsum(gaps[::-1])))  # sum over k of gaps[k:].sum()
     T = fk(chain, seeds)
-    slack = 1e-9
+    slack = 1e-6  # [m], [rad]: above the tolerances an answer is verified to
     near = row_norms(T[:, :3, 3] - targets.position) <= step * lever + slack
     turn = np.where(
         targets.five_d,

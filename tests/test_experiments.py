@@ -119,7 +119,7 @@ def test_a_scenario_that_cannot_be_drawn_fails_within_its_draw_budget(
     at most DRAW_BUDGET x max_tries (here 40 000 against 160 000 of the old loops)."""
     spec = ScenarioSpec(max_tries=400, **kw)  # type: ignore[arg-type]
     rng = _CountingRng(0)
-    with pytest.raises(InputError, match="400 draws") as e:
+    with pytest.raises(InputError, match=r"(max_tries 400|in 400 draws)") as e:
         make_scenario(mrobot9(), spec, rng, 0)  # type: ignore[arg-type]
     assert e.value.field == "max_tries"
     # a target is 3 numbers and a count, a sphere 3 calls: at most 4 per draw
