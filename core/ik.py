@@ -924,8 +924,8 @@ SMOOTH_OFFSETS = np.unique(
     )
 )
 """Offsets [rad] (146) from the seed's alpha at which :func:`_continue_smoothly` first
-evaluates the joints: dense next to it (the alpha of a small step is close to the seed's), a grid
-over the rest of the circle."""
+evaluates the joints: dense next to it (the alpha of a small step is close to the
+seed's), a grid over the rest of the circle."""
 
 SMOOTH_REFINE = 48
 """Golden-section steps about the nearest of those samples (the bracket shrinks by 0.618
@@ -2431,13 +2431,11 @@ def _numeric(
 
     batch = solve_numeric(chain, targets, seed=seeds, rng=rng)
     out: list[IKResult] = []
-    frames = None
+    hits: list[list[str]] = [[] for _ in range(len(targets))]
     starts = 0
     near_step = seeds is not None and max_step is not None
     if obstacles:
-        batch, frames, starts = _numeric_clear(
-            chain, targets, batch, obstacles, rng, seeds, max_step
-        )
+        batch, hits, starts = _numeric_clear(chain, targets, batch, obstacles, rng, seeds, max_step)
     for i in range(len(targets)):
         if not batch.success[i]:
             out.append(
@@ -2450,7 +2448,7 @@ def _numeric(
             )
             continue
         q = batch.q[i]
-        hit = _numeric_collisions(chain, frames[i], obstacles) if frames is not None else []
+        hit = hits[i]
         if hit:
             out.append(
                 IKResult(
@@ -2500,26 +2498,25 @@ def _numeric_clear(
     rng: np.random.Generator | None,
     seeds: Array | None,
     max_step: float | None,
-) -> tuple[Any, Array, int]:
+) -> tuple[Any, list[list[str]], int]:
     """``batch`` (a :class:`~core.ik_numeric.NumericIKBatch`) with each converged solution
     that collides replaced by the first clear one numerical IK finds from up to
     :data:`NUMERIC_CLEAR_STARTS` random starts (drawn from ``rng``, which keeps the answer
     reproducible; with ``seeds``, near them, and with ``max_step`` too, within the step of
-    the seed, where only a solution within the step replaces it);
-    its link frames ``(N, links, 4, 4)``; and the starts tried."""
+    the seed, where only a solution within the step replaces it); the obstacles that each
+    row's solution then hits (:func:`_numeric_collisions`, empty for a clear one or a row
+    that did not converge); and the starts tried."""
     from dataclasses import replace as dc_replace
 
     from core.fk import link_frames
     from core.ik_numeric import NumericIKOptions, solve_numeric
 
     gen = np.random.default_rng(0) if rng is None else rng
-    frames = link_frames(chain, batch.q)
-    hit = np.array(
-        [
-            bool(ok) and bool(_numeric_collisions(chain, f, obstacles))
-            for ok, f in zip(batch.success, frames, strict=True)
-        ]
-    )
+    hits = [
+        _numeric_collisions(chain, f, obstacles) if ok else []
+        for ok, f in zip(batch.success, link_frames(chain, batch.q), strict=True)
+    ]
+    hit = np.array([bool(h) for h in hits])
     q, pe, oe = batch.q.copy(), batch.position_error.copy(), batch.orientation_error.copy()
     lo, hi = chain.limits[:, 0], chain.limits[:, 1]
     starts = 0
@@ -2540,15 +2537,10 @@ def _numeric_clear(
         for j, i in enumerate(idx.tolist()):
             near = seeds is None or max_step is None or _linf(got.q[j], seeds[i]) <= max_step
             if got.success[j] and near and not _numeric_collisions(chain, fr[j], obstacles):
-                q[i], pe[i], oe[i], frames[i] = (
-                    got.q[j],
-                    got.position_error[j],
-                    got.orientation_error[j],
-                    fr[j],
-                )
-                hit[i] = False
+                q[i], pe[i], oe[i] = got.q[j], got.position_error[j], got.orientation_error[j]
+                hit[i], hits[i] = False, []
     out = dc_replace(batch, q=q, position_error=pe, orientation_error=oe)
-    return out, frames, starts
+    return out, hits, starts
 
 
 def _numeric_collisions(chain: Chain, frames: Array, obstacles: Sequence[Obstacle]) -> list[str]:
